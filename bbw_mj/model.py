@@ -1,0 +1,158 @@
+"""Build the MuJoCo testbed from parameters with MjSpec, and look names up.
+
+The MJCF in models/ gives the structure; :func:`build_spec` overwrites every
+number from a :class:`~bbw_mj.params.Testbed` (no XML templating), so a sweep
+is a ``Testbed.replace`` away.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import mujoco
+import numpy as np
+
+from .kinematics import PISTON_INERTIA_CM, LeverKinematics
+from .params import Testbed, models_dir
+
+#: Loop-closure and end-stop constraint softness (solref time constant s,
+#: damping ratio; solimp dmin, dmax, width m).  Measured in docs/model.md.
+LOOP_SOLREF = (2e-4, 1.0)
+LOOP_SOLIMP = (0.9999, 0.9999, 1e-4, 0.5, 2.0)
+
+
+def rig_xml_path() -> Path:
+    """The testbed MJCF (structure and reference defaults)."""
+    return models_dir() / "testbed.xml"
+
+
+def scene_xml_path() -> Path:
+    """The viewer scene that includes the testbed."""
+    return models_dir() / "scene.xml"
+
+
+def _quat_about_y(angle: float) -> list[float]:
+    return [math.cos(angle / 2), 0.0, math.sin(angle / 2), 0.0]
+
+
+def build_spec(testbed: Testbed, *, scene: bool = False,
+               timestep: float | None = None) -> mujoco.MjSpec:
+    """An MjSpec of the rig with every geometric and inertial value from ``testbed``."""
+    path = scene_xml_path() if scene else rig_xml_path()
+    spec = mujoco.MjSpec.from_file(str(path))
+    g, i, c = testbed.geometry, testbed.inertia, testbed.cylinder
+    kin = LeverKinematics.from_testbed(testbed)
+    spec.modelname = f"bbw_testbed_{testbed.name}"
+    if timestep is not None:
+        spec.option.timestep = timestep
+
+    pedal = spec.body("pedal")
+    pedal.mass = 0.5
+    lever_I = i.I_pedal - i.pad_mass * g.r2 ** 2
+    pedal.inertia = [lever_I] * 3
+    pedal.ipos = [0.0, 0.0, 0.0]
+    spec.site("rod_eye").pos = [0.0, 0.0, -g.r1]
+    spec.geom("lever").fromto = [0.0, 0.0, 0.02, 0.0, 0.0, -g.r2]
+    pad = spec.body("pad")
+    pad.pos = [0.0, 0.0, -g.r2]
+    # A massless pad is allowed: MuJoCo needs a positive mass, so keep a trace.
+    pad.mass = max(i.pad_mass, 1e-9)
+    pad.inertia = [1e-9] * 3
+
+    cx, cz = kin.mount
+    cyl = spec.body("cylinder")
+    cyl.pos = [cx, 0.0, cz]
+    cyl.quat = _quat_about_y(math.pi + g.alpha)
+    cyl.mass = i.cylinder_mass
+    cyl.inertia = [i.cylinder_inertia] * 3
+    spec.geom("barrel").fromto = [-0.01, 0.0, 0.0, kin.closed_length, 0.0, 0.0]
+    spec.geom("barrel").size = [c.bore / 2 + 0.005, 0, 0]
+
+    piston = spec.body("piston")
+    piston.pos = [kin.closed_length, 0.0, 0.0]
+    piston.mass = i.m_piston
+    piston.inertia = [PISTON_INERTIA_CM] * 3
+    spec.geom("rod").fromto = [-kin.closed_length, 0.0, 0.0, 0.0, 0.0, 0.0]
+    spec.geom("rod").size = [c.rod / 2, 0, 0]
+    slide = spec.joint("piston_slide")
+    slide.range = [0.0, c.stroke]
+    slide.solref_limit = list(LOOP_SOLREF)
+    slide.solimp_limit = list(LOOP_SOLIMP)
+
+    loop = spec.equalities[0]
+    loop.solref = list(LOOP_SOLREF)
+    loop.solimp = list(LOOP_SOLIMP)
+
+    spec.key("rest").qpos = [0.0, 0.0, g.s_k0]
+    return spec
+
+
+def build_model(testbed: Testbed, **kwargs) -> mujoco.MjModel:
+    """Compile the testbed (see :func:`build_spec`)."""
+    return build_spec(testbed, **kwargs).compile()
+
+
+def model_xml(testbed: Testbed, *, scene: bool = True, **kwargs) -> str:
+    """The testbed as a self-contained MJCF string (for MuJoCo's viewer)."""
+    spec = build_spec(testbed, scene=scene, **kwargs)
+    spec.compile()
+    return spec.to_xml()
+
+
+@dataclass(frozen=True)
+class RigIndex:
+    """Addresses of the named parts of a compiled testbed (looked up once)."""
+
+    pedal_qpos: int
+    pedal_dof: int
+    cylinder_qpos: int
+    cylinder_dof: int
+    piston_qpos: int
+    piston_dof: int
+    pad_body: int
+    pad_site: int
+    rod_eye_site: int
+    rod_end_site: int
+    rest_key: int
+    sensor_pedal_angle: int
+    sensor_piston_position: int
+    sensor_piston_velocity: int
+    sensor_pad_force: int
+
+    @classmethod
+    def of(cls, model: mujoco.MjModel) -> "RigIndex":
+        def jnt(name):
+            j = model.joint(name)
+            return int(j.qposadr[0]), int(j.dofadr[0])
+
+        def sens(name):
+            return int(model.sensor(name).adr[0])
+
+        pq, pd = jnt("pedal_hinge")
+        cq, cd = jnt("cylinder_pivot")
+        sq, sd = jnt("piston_slide")
+        return cls(pq, pd, cq, cd, sq, sd,
+                   model.body("pad").id, model.site("pedal_pad").id,
+                   model.site("rod_eye").id, model.site("rod_end").id,
+                   model.key("rest").id,
+                   sens("pedal_angle"), sens("piston_position"),
+                   sens("piston_velocity"), sens("pad_force"))
+
+
+def apply_pad_force(model: mujoco.MjModel, data: mujoco.MjData, idx: RigIndex,
+                    force_N: float) -> None:
+    """Push the pad with ``force_N`` perpendicular to the lever (site x axis)."""
+    data.xfrc_applied[idx.pad_body, :3] = force_N * data.site_xmat[idx.pad_site].reshape(3, 3)[:, 0]
+
+
+def loop_gap(data: mujoco.MjData, idx: RigIndex) -> float:
+    """Distance between rod eye and rod end, m (the loop-closure residual)."""
+    return float(np.linalg.norm(data.site_xpos[idx.rod_eye_site] - data.site_xpos[idx.rod_end_site]))
+
+
+def reset_to_rest(model: mujoco.MjModel, data: mujoco.MjData, idx: RigIndex) -> None:
+    """Reset to the rest keyframe and recompute derived quantities."""
+    mujoco.mj_resetDataKeyframe(model, data, idx.rest_key)
+    mujoco.mj_forward(model, data)

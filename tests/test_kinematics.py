@@ -1,0 +1,126 @@
+"""Analytic kinematics against finite differences and against MuJoCo's own."""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+import pytest
+
+from bbw_mj.kinematics import LeverKinematics
+from bbw_mj.model import RigIndex, build_model, reset_to_rest
+
+from rig_helpers import close_loop, random_geometries
+
+
+def test_reference_figures(reference_testbed):
+    kin = LeverKinematics.from_testbed(reference_testbed)
+    # reference-testbed.md: pedal ratio about 4.1 at rest, 5.1 at 102 mm of travel.
+    assert kin.pedal_ratio(0.0) == pytest.approx(4.14, abs=0.01)
+    assert kin.pedal_ratio(0.102 / 0.28) == pytest.approx(5.12, abs=0.01)
+    assert kin.piston_position(0.0) == pytest.approx(0.048, abs=1e-15)
+    assert kin.jacobian(0.0) < 0
+
+
+def test_derivatives_against_finite_differences(reference_testbed):
+    kin = LeverKinematics.from_testbed(reference_testbed)
+    phi = np.linspace(0, reference_testbed.geometry.phi_max, 41)
+    h = 1e-6
+    J, J1, J2 = kin.jacobian_derivatives(phi)
+    fd = lambda f: (f(phi + h) - f(phi - h)) / (2 * h)
+    np.testing.assert_allclose(J, fd(kin.piston_position), rtol=1e-8)
+    np.testing.assert_allclose(J1, fd(kin.jacobian), rtol=1e-6, atol=1e-10)
+    np.testing.assert_allclose(J2, fd(lambda p: kin.jacobian_derivatives(p)[1]), rtol=1e-5, atol=1e-9)
+
+
+def test_piston_derivatives_chain_rule(reference_testbed):
+    """s_k(φ(t)) differentiated numerically in time equals the analytic chain rule."""
+    kin = LeverKinematics.from_testbed(reference_testbed)
+    t = np.linspace(0.0, 0.5, 5001)
+    w = 7.0
+    phi = 0.2 + 0.15 * np.sin(w * t)
+    s = kin.piston_position(phi)
+    s_an, v, a, j = kin.piston_derivatives(phi, 0.15 * w * np.cos(w * t),
+                                           -0.15 * w ** 2 * np.sin(w * t),
+                                           -0.15 * w ** 3 * np.cos(w * t))
+    dt = t[1] - t[0]
+    np.testing.assert_allclose(s_an, s, rtol=0, atol=1e-15)
+    sl = slice(10, -10)
+    np.testing.assert_allclose(np.gradient(s, dt)[sl], v[sl], rtol=0, atol=1e-6 * np.abs(v).max())
+    np.testing.assert_allclose(np.gradient(v, dt)[sl], a[sl], rtol=0, atol=1e-5 * np.abs(a).max())
+    np.testing.assert_allclose(np.gradient(a, dt)[sl], j[sl], rtol=0, atol=1e-5 * np.abs(j).max())
+
+
+def test_inverse(reference_testbed):
+    kin = LeverKinematics.from_testbed(reference_testbed)
+    phi = np.linspace(0, reference_testbed.geometry.phi_max, 17)
+    np.testing.assert_allclose(kin.angle_from_piston(kin.piston_position(phi)), phi, atol=1e-12)
+
+
+def test_effective_mass_derivatives(reference_testbed):
+    kin = LeverKinematics.from_testbed(reference_testbed)
+    phi = np.linspace(0.01, reference_testbed.geometry.phi_max - 0.01, 9)
+    m, m_s, m_ss = kin.effective_mass_derivatives(phi)
+    # Check against differences in the piston coordinate via the inverse map.
+    s = kin.piston_position(phi)
+    h = 1e-5
+    m_of_s = lambda sk: kin.effective_mass(kin.angle_from_piston(sk, phi))
+    np.testing.assert_allclose(m_s, (m_of_s(s + h) - m_of_s(s - h)) / (2 * h), rtol=1e-5)
+    np.testing.assert_allclose(m_ss, (m_of_s(s + h) - 2 * m + m_of_s(s - h)) / h ** 2, rtol=2e-3)
+    # The paper's m(φ) differs from the exact one only by the cylinder swing term.
+    assert np.all(kin.effective_mass(phi) >= kin.effective_mass_paper(phi))
+    # Measured: 0.4 % at rest, 2.6 % at full travel on the reference rig.
+    assert np.all(kin.effective_mass(phi) / kin.effective_mass_paper(phi) - 1 < 0.03)
+
+
+def check_against_mujoco(testbed, n_phi=12):
+    """Max |s_k| error (m), max relative J error and max relative m error."""
+    model = build_model(testbed)
+    data = mujoco.MjData(model)
+    idx = RigIndex.of(model)
+    kin = LeverKinematics.from_testbed(testbed)
+    reset_to_rest(model, data, idx)
+    phis = np.linspace(0.0, testbed.geometry.phi_max, n_phi)
+    err_s = err_J = err_m = 0.0
+    guess = (0.0, None)
+    h = 1e-5
+    for phi in phis:
+        theta, s = close_loop(model, data, idx, phi, guess)
+        guess = (theta, s)
+        err_s = max(err_s, abs(s - kin.piston_position(phi)))
+        _, sp = close_loop(model, data, idx, phi + h, guess)
+        _, sm = close_loop(model, data, idx, phi - h, guess)
+        J_fd = (sp - sm) / (2 * h)
+        err_J = max(err_J, abs(kin.jacobian(phi) / J_fd - 1))
+        # Effective mass: a known force on the piston from rest; MuJoCo's
+        # acceleration fitted over 2 ms (the soft loop closure's impedance
+        # shows in a single step's qacc, see docs/model.md).
+        close_loop(model, data, idx, phi, guess)
+        data.qvel[:] = 0.0
+        data.qfrc_applied[:] = 0.0
+        data.qfrc_applied[idx.piston_dof] = 10.0
+        mujoco.mj_forward(model, data)
+        t, x = [], []
+        t0 = data.time
+        for _ in range(int(round(2e-3 / model.opt.timestep))):
+            mujoco.mj_step(model, data)
+            t.append(data.time)
+            x.append(data.qpos[idx.piston_qpos] - s)
+        accel = 2.0 * np.polyfit(np.array(t) - t0, np.array(x), 3)[1]
+        err_m = max(err_m, abs(10.0 / accel / kin.effective_mass(phi) - 1))
+    return err_s, err_J, err_m
+
+
+def test_mujoco_matches_analytic_reference(reference_testbed):
+    err_s, err_J, err_m = check_against_mujoco(reference_testbed)
+    assert err_s < 10e-6, err_s
+    assert err_J < 0.005, err_J
+    assert err_m < 0.01, err_m
+
+
+def test_mujoco_matches_analytic_random_geometries():
+    worst = np.zeros(3)
+    for tb in random_geometries(50, seed=20261212):
+        worst = np.maximum(worst, check_against_mujoco(tb, n_phi=4))
+    assert worst[0] < 10e-6, worst
+    assert worst[1] < 0.005, worst
+    assert worst[2] < 0.01, worst
