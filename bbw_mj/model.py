@@ -14,6 +14,7 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
+from .hydraulics import rest_pressures
 from .kinematics import PISTON_INERTIA_CM, LeverKinematics
 from .params import Testbed, models_dir
 
@@ -76,16 +77,66 @@ def build_spec(testbed: Testbed, *, scene: bool = False,
     piston.inertia = [PISTON_INERTIA_CM] * 3
     spec.geom("rod").fromto = [-kin.closed_length, 0.0, 0.0, 0.0, 0.0, 0.0]
     spec.geom("rod").size = [c.rod / 2, 0, 0]
-    slide = spec.joint("piston_slide")
-    slide.range = [0.0, c.stroke]
-    slide.solref_limit = list(LOOP_SOLREF)
-    slide.solimp_limit = list(LOOP_SOLIMP)
+    configure_cylinder(spec, testbed)
 
     loop = spec.equalities[0]
     loop.solref = list(LOOP_SOLREF)
     loop.solimp = list(LOOP_SOLIMP)
 
     spec.key("rest").qpos = [0.0, 0.0, g.s_k0]
+    spec.key("rest").act = rest_activation(testbed)
+    return spec
+
+
+def rest_activation(testbed: Testbed) -> list[float]:
+    """Activation vector at rest: [p1, p2] (+ spool [0, 0]), Pa."""
+    p1, p2 = rest_pressures(testbed.cylinder, testbed.fluid)
+    return [p1, p2] + ([0.0, 0.0] if testbed.valve.spool_dynamics else [])
+
+
+def configure_cylinder(spec: mujoco.MjSpec, testbed: Testbed) -> None:
+    """Stroke, end stops, seal friction and the ``cylinder`` actuator from parameters.
+
+    Shared by the pedal rig and the isolated cylinder bench.
+    """
+    c, fr = testbed.cylinder, testbed.friction
+    slide = spec.joint("piston_slide")
+    slide.range = [0.0, c.stroke]
+    slide.solref_limit = list(LOOP_SOLREF)
+    slide.solimp_limit = list(LOOP_SOLIMP)
+    # Eq. (3) in the plant: viscous part as joint damping, Coulomb part as
+    # MuJoCo's frictionloss constraint (real sticking below b_f).
+    slide.damping = [fr.viscous, 0.0, 0.0]
+    slide.frictionloss = fr.coulomb
+    slide.solref_friction = list(LOOP_SOLREF)
+    slide.solimp_friction = list(LOOP_SOLIMP)
+    act = spec.actuator("cylinder")
+    act.actdim = 4 if testbed.valve.spool_dynamics else 2
+
+
+def bench_xml_path() -> Path:
+    """The isolated cylinder bench (cylinder + valve driving a damped mass)."""
+    return models_dir() / "cylinder_bench.xml"
+
+
+def build_bench_spec(testbed: Testbed, *, load_mass: float = 5.0,
+                     load_damping: float = 0.0, timestep: float | None = None,
+                     s_k0: float | None = None) -> mujoco.MjSpec:
+    """The cylinder bench with the testbed's cylinder, valve and fluid.
+
+    ``load_mass`` (kg) is added to the piston's m_piston; ``load_damping``
+    (N·s/m) is a viscous load on the slide on top of the seal's a_f.
+    """
+    spec = mujoco.MjSpec.from_file(str(bench_xml_path()))
+    if timestep is not None:
+        spec.option.timestep = timestep
+    configure_cylinder(spec, testbed)
+    spec.body("piston").mass = testbed.inertia.m_piston + load_mass
+    slide = spec.joint("piston_slide")
+    slide.damping = [testbed.friction.viscous + load_damping, 0.0, 0.0]
+    s0 = testbed.geometry.s_k0 if s_k0 is None else s_k0
+    spec.key("rest").qpos = [s0]
+    spec.key("rest").act = rest_activation(testbed)
     return spec
 
 

@@ -102,6 +102,72 @@ class Cylinder:
 
 
 @dataclass(frozen=True)
+class Fluid:
+    """Oil supply and compressibility (eqs. 4–6)."""
+
+    bulk_modulus: float = quantity("Pa", "effective bulk modulus 1/β of oil, hose and seals "
+                                   "(eq. 4 with β constant)", gt=1e6, le=1e11)
+    p_supply: float = quantity("Pa", "supply pressure p_S (absolute)", ge=0.0, le=1e8)
+    p_tank: float = quantity("Pa", "tank pressure p_0 (absolute)", ge=0.0, le=1e7)
+    air_fraction: float = quantity(
+        "1", "entrained free air per oil volume at p_atm (0 = the paper's constant β); "
+        "lowers the bulk modulus at low pressure", ge=0.0, le=0.2, default=0.0)
+    polytropic_exponent: float = quantity("1", "of the entrained air (1 isothermal … 1.4 adiabatic)",
+                                          ge=1.0, le=1.4, default=1.4)
+    p_atm: float = quantity("Pa", "atmospheric pressure, where air_fraction is given",
+                            gt=0.0, le=2e5, default=101325.0)
+    p_vapour: float = quantity("Pa", "floor of the chamber pressures (cavitation; absolute)",
+                               ge=0.0, le=1e5, default=1000.0)
+
+    def __post_init__(self) -> None:
+        check_fields(self)
+
+
+@dataclass(frozen=True)
+class Valve:
+    """The 5/3-way servo valve (eq. 7), command U normalized to [−1, 1]."""
+
+    rated_flow: float = quantity("m³/s", "flow per land at U = 1 and the rated drop "
+                                 "(10 L/min = 1.6667e-4 m³/s)", gt=0.0, le=1e-1)
+    rated_drop: float = quantity("Pa", "pressure drop per land at which rated_flow is given",
+                                 gt=0.0, le=1e8)
+    p_transition: float = quantity(
+        "Pa", "laminar transition p_cr of Q = k·Δp/(Δp² + p_cr²)^¼ (removes the infinite "
+        "slope of √Δp at 0; 1e4 Pa changes the flow by 0.25 % at 1 bar)", gt=0.0, le=1e6,
+        default=1e4)
+    underlap: float = quantity("1", "spool underlap in units of U: leakage through all four "
+                               "lands when centred (0 = the paper's critical centre)",
+                               ge=0.0, le=0.2, default=0.0)
+    spool_dynamics: bool = option("second-order spool lag (False = the paper's ideal valve)",
+                                  default=False)
+    spool_frequency: float = quantity("Hz", "spool natural frequency", gt=1.0, le=5000.0,
+                                      default=150.0)
+    spool_damping: float = quantity("1", "spool damping ratio", gt=0.0, le=5.0, default=0.7)
+
+    def __post_init__(self) -> None:
+        check_fields(self)
+
+    @property
+    def flow_coefficient(self) -> float:
+        """α·C_m = Q_N / √Δp_N, m³/(s·√Pa)."""
+        return self.rated_flow / self.rated_drop ** 0.5
+
+
+@dataclass(frozen=True)
+class SealFriction:
+    """Piston seal friction, eq. (3), and internal leakage."""
+
+    viscous: float = quantity("N·s/m", "a_f, viscous coefficient", ge=0.0, le=1e5)
+    coulomb: float = quantity("N", "b_f, Coulomb (dry) force; the plant sticks below it",
+                              ge=0.0, le=1e4)
+    leakage: float = quantity("m³/(s·Pa)", "internal piston leakage, laminar, chamber 1 → 2 "
+                              "(0 = the paper's tight piston)", ge=0.0, le=1e-9, default=0.0)
+
+    def __post_init__(self) -> None:
+        check_fields(self)
+
+
+@dataclass(frozen=True)
 class Testbed:
     """A complete testbed. Hydraulics are added in :mod:`bbw_mj.hydraulics`."""
 
@@ -109,6 +175,9 @@ class Testbed:
     geometry: Geometry
     inertia: Inertia
     cylinder: Cylinder
+    fluid: Fluid
+    valve: Valve
+    friction: SealFriction
     description: str = option("free text", default="")
 
     def __post_init__(self) -> None:

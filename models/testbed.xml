@@ -18,7 +18,7 @@
 
   <!-- Euler with the hydraulics' own semi-implicit pressure update; the step
        comes from the convergence study in docs/numerics.md. -->
-  <option timestep="1e-5" integrator="Euler" gravity="0 0 0" cone="elliptic">
+  <option timestep="2.5e-6" integrator="Euler" gravity="0 0 0" cone="elliptic">
     <flag contact="disable"/>
   </option>
 
@@ -32,9 +32,13 @@
         <joint type="hinge" axis="0 -1 0" limited="false"/>
       </default>
       <default class="piston">
-        <!-- End stops of the stroke: hard limits (steel on steel). -->
+        <!-- End stops of the stroke: hard limits (steel on steel).
+             Seal friction, eq. (3): viscous a_f = 400 N s/m as joint damping
+             (integrated implicitly), Coulomb b_f = 40 N as MuJoCo's dry
+             frictionloss constraint, which sticks below b_f. -->
         <joint type="slide" axis="1 0 0" limited="true" solreflimit="0.0002 1"
-               solimplimit="0.9999 0.9999 0.0001"/>
+               solimplimit="0.9999 0.9999 0.0001" damping="400" frictionloss="40"
+               solreffriction="0.0002 1" solimpfriction="0.9999 0.9999 0.0001"/>
       </default>
       <default class="lever">
         <geom type="capsule" size="0.006" rgba="0.25 0.3 0.35 1"/>
@@ -94,9 +98,16 @@
              solref="0.0002 1" solimp="0.9999 0.9999 0.0001"/>
   </equality>
 
-  <!-- The hydraulic cylinder actuator (dyntype user, actdim 2: chamber
-       pressures p1, p2) is added by bbw_mj.model from the testbed's
-       hydraulics parameters; see bbw_mj/plant.py. -->
+  <actuator>
+    <!-- The hydraulic cylinder on the piston slide. Its activation states are
+         the chamber pressures [p1, p2] in Pa (actdim 4 adds the spool position
+         and velocity when spool dynamics are on); bbw_mj/plant.py integrates
+         them (mjcb_act_dyn) and returns the force p1 A1 - p2 A2 (mjcb_act_bias).
+         ctrl = valve command U in [-1, 1]. -->
+    <general name="cylinder" joint="piston_slide" dyntype="user" actdim="2"
+             gaintype="fixed" gainprm="0" biastype="user"
+             ctrllimited="true" ctrlrange="-1 1" actlimited="false"/>
+  </actuator>
 
   <sensor>
     <!-- The potentiometer on the hinge. -->
@@ -106,10 +117,12 @@
     <!-- Strain gauge in the pad: 3-axis force in the pedal_pad site frame;
          x is the pad force perpendicular to the lever. -->
     <force name="pad_force" site="pedal_pad"/>
+    <actuatorfrc name="cylinder_force" actuator="cylinder"/>
   </sensor>
 
   <keyframe>
-    <!-- Rest pose: pedal up, loop closed, piston at s_k0 = 0.048 m. -->
-    <key name="rest" qpos="0 0 0.048"/>
+    <!-- Rest pose: pedal up, loop closed, piston at s_k0 = 0.048 m; chamber
+         pressures balanced with p2 at mid supply (bbw_mj.hydraulics.rest_pressures). -->
+    <key name="rest" qpos="0 0 0.048" act="3483118.762 5075000"/>
   </keyframe>
 </mujoco>

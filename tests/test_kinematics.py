@@ -73,7 +73,11 @@ def test_effective_mass_derivatives(reference_testbed):
 
 
 def check_against_mujoco(testbed, n_phi=12):
-    """Max |s_k| error (m), max relative J error and max relative m error."""
+    """Max |s_k| error (m), max relative J error and max relative m error.
+
+    Seal friction is switched off so that the test force accelerates the linkage.
+    """
+    testbed = testbed.replace(**{"friction.viscous": 0.0, "friction.coulomb": 0.0})
     model = build_model(testbed)
     data = mujoco.MjData(model)
     idx = RigIndex.of(model)

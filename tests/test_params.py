@@ -136,3 +136,16 @@ def test_dataclasses_are_frozen(reference_testbed):
     with pytest.raises(Exception):
         reference_testbed.geometry.r1 = 1.0  # type: ignore[misc]
     assert isinstance(reference_testbed, params.Testbed)
+
+
+def test_hydraulic_fields_validated(tmp_path, reference_toml_text):
+    p = write(tmp_path, reference_toml_text.replace("rated_flow = 1.6666666666666666e-4",
+                                                    "rated_flow = -1e-4"))
+    err = expect_error(p, r"^valve\.rated_flow$", "-0.0001")
+    assert "m³/s" in err.allowed
+    p = write(tmp_path, reference_toml_text.replace("underlap = 0.0", "underlap = 0.5"))
+    expect_error(p, r"^valve\.underlap$", "0.5")
+    p = write(tmp_path, reference_toml_text.replace("spool_dynamics = false", "spool_dynamics = 1"))
+    expect_error(p, r"^valve\.spool_dynamics$", "wrong type")
+    p = write(tmp_path, reference_toml_text.replace("coulomb = 40.0", "coulomb = 40.0\nstiction = 50.0"))
+    expect_error(p, r"^friction\.stiction$", "unknown field")

@@ -1,0 +1,186 @@
+"""Pure hydraulic equations of the testbed (no mujoco import): eqs. (3)–(7).
+
+Every function works on floats (fast, for the per-step plant and controller)
+and on numpy arrays (for analysis), using only arithmetic operators.  SI units:
+Pa, m, m², m³, m³/s, N.
+
+Corrected forms used (docs/hydraulics.md):
+
+* eq. (7) with U ≤ 0: Q1 = U·αC_m·√(p1 − p0) (chamber 1 to tank, Q1 < 0) and
+  Q2 = −U·αC_m·√(p_S − p2) (supply to chamber 2, Q2 > 0); the paper's signs
+  would fill chamber 1 for both signs of U.
+* the √ is sign-preserving (reverse flow when a chamber is above supply or
+  below tank) with a laminar transition Q = k·Δp/(Δp² + p_cr²)^¼.
+* the valve is written as four lands with an optional underlap u:
+  openings P→A = (U + u)⁺, A→T = (u − U)⁺, P→B = (u − U)⁺, B→T = (U + u)⁺;
+  u = 0 gives eq. (7) exactly.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .params import Cylinder, Fluid, SealFriction, Valve
+
+
+def positive_part(x):
+    """max(x, 0) for floats and arrays."""
+    return (x + abs(x)) * 0.5
+
+
+def orifice(dp, p_cr):
+    """Signed turbulent orifice law with laminar transition, √Pa:
+    g(Δp) = Δp/(Δp² + p_cr²)^¼  (→ sign(Δp)·√|Δp| for |Δp| ≫ p_cr)."""
+    return dp / (dp * dp + p_cr * p_cr) ** 0.25
+
+
+def orifice_slope(dp, p_cr):
+    """dg/dΔp, 1/√Pa (finite at Δp = 0: 1/√p_cr)."""
+    r = dp * dp + p_cr * p_cr
+    return (0.5 * dp * dp + p_cr * p_cr) / r ** 1.25
+
+
+def land_openings(x, underlap):
+    """Normalized openings (P→A, A→T, P→B, B→T) of the 4 lands for spool position x."""
+    fwd = positive_part(x + underlap)
+    back = positive_part(underlap - x)
+    return fwd, back, back, fwd
+
+
+def valve_flows(x, p1, p2, valve: Valve, fluid: Fluid):
+    """(Q1, Q2) from the valve into chambers 1 and 2, m³/s, eq. (7) corrected."""
+    k, pc = valve.flow_coefficient, valve.p_transition
+    pa, at, pb, bt = land_openings(x, valve.underlap)
+    q1 = k * (pa * orifice(fluid.p_supply - p1, pc) - at * orifice(p1 - fluid.p_tank, pc))
+    q2 = k * (pb * orifice(fluid.p_supply - p2, pc) - bt * orifice(p2 - fluid.p_tank, pc))
+    return q1, q2
+
+
+def valve_flow_slopes(x, p1, p2, valve: Valve, fluid: Fluid):
+    """(∂Q1/∂p1, ∂Q2/∂p2), m³/(s·Pa), both ≤ 0."""
+    k, pc = valve.flow_coefficient, valve.p_transition
+    pa, at, pb, bt = land_openings(x, valve.underlap)
+    d1 = -k * (pa * orifice_slope(fluid.p_supply - p1, pc) + at * orifice_slope(p1 - fluid.p_tank, pc))
+    d2 = -k * (pb * orifice_slope(fluid.p_supply - p2, pc) + bt * orifice_slope(p2 - fluid.p_tank, pc))
+    return d1, d2
+
+
+def chamber_volumes(s_k, cyl: Cylinder):
+    """(V1, V2) = (A1·(L0 + s_k), A2·(L + L0 − s_k)), m³ (eq. 6)."""
+    return (cyl.A1 * (cyl.dead_length + s_k),
+            cyl.A2 * (cyl.stroke + cyl.dead_length - s_k))
+
+
+def bulk_modulus(p, fluid: Fluid):
+    """Effective bulk modulus at pressure p, Pa.
+
+    With entrained air fraction a at p_atm (polytropic exponent n), per unit
+    liquid volume: 1/E = 1/E_oil + a·(p_atm/p)^(1/n)/(n·p).  a = 0 gives the
+    paper's constant 1/β.
+    """
+    if fluid.air_fraction == 0.0:
+        return fluid.bulk_modulus + 0.0 * p
+    n = fluid.polytropic_exponent
+    p = np.maximum(p, fluid.p_vapour + 1.0) if isinstance(p, np.ndarray) else max(p, fluid.p_vapour + 1.0)
+    air = fluid.air_fraction * (fluid.p_atm / p) ** (1.0 / n) / (n * p)
+    return 1.0 / (1.0 / fluid.bulk_modulus + air)
+
+
+def leakage_flow(p1, p2, friction: SealFriction):
+    """Internal piston leakage chamber 1 → 2, m³/s (laminar)."""
+    return friction.leakage * (p1 - p2)
+
+
+def pressure_rates(s_k, v_k, p1, p2, q1, q2, cyl: Cylinder, fluid: Fluid,
+                   friction: SealFriction):
+    """(ṗ1, ṗ2), Pa/s, eq. (6) with dead volumes and internal leakage:
+    ṗ1 = E(p1)/V1·(Q1 − Q_L − A1·ṡ_k),  ṗ2 = E(p2)/V2·(Q2 + Q_L + A2·ṡ_k)."""
+    v1, v2 = chamber_volumes(s_k, cyl)
+    ql = leakage_flow(p1, p2, friction)
+    return (bulk_modulus(p1, fluid) / v1 * (q1 - ql - cyl.A1 * v_k),
+            bulk_modulus(p2, fluid) / v2 * (q2 + ql + cyl.A2 * v_k))
+
+
+def piston_force(p1, p2, cyl: Cylinder):
+    """Hydraulic force on the piston along +s_k, N: p1·A1 − p2·A2 (eq. 2)."""
+    return p1 * cyl.A1 - p2 * cyl.A2
+
+
+def seal_friction(v_k, friction: SealFriction, epsilon=None):
+    """Seal friction F_f, N, eq. (3): a_f·v + b_f·sign(v), or b_f·tanh(v/ε) if ε is given."""
+    if epsilon is None:
+        sgn = np.sign(v_k) if isinstance(v_k, np.ndarray) else math.copysign(1.0, v_k) * (v_k != 0)
+        return friction.viscous * v_k + friction.coulomb * sgn
+    t = np.tanh(v_k / epsilon) if isinstance(v_k, np.ndarray) else math.tanh(v_k / epsilon)
+    return friction.viscous * v_k + friction.coulomb * t
+
+
+def hydraulic_stiffness(s_k, p1, p2, cyl: Cylinder, fluid: Fluid):
+    """Oil-column stiffness A1²·E/V1 + A2²·E/V2, N/m (valve closed)."""
+    v1, v2 = chamber_volumes(s_k, cyl)
+    return (cyl.A1 ** 2 * bulk_modulus(p1, fluid) / v1
+            + cyl.A2 ** 2 * bulk_modulus(p2, fluid) / v2)
+
+
+def hydraulic_frequency(s_k, p1, p2, mass, cyl: Cylinder, fluid: Fluid):
+    """Natural frequency ω_h = √(stiffness / m), rad/s."""
+    return (hydraulic_stiffness(s_k, p1, p2, cyl, fluid) / mass) ** 0.5
+
+
+def rest_pressures(cyl: Cylinder, fluid: Fluid, rod_force: float = 0.0):
+    """Chamber pressures at rest, Pa: p2 at mid supply, p1 from the force balance
+    p1·A1 − p2·A2 = −rod_force (rod_force along +s_k, e.g. F_k)."""
+    p2 = 0.5 * (fluid.p_supply + fluid.p_tank)
+    p1 = (p2 * cyl.A2 - rod_force) / cyl.A1
+    return p1, p2
+
+
+def chamber_inflow(p, k, p_cr, open_in, open_out, p_supply, p_tank, leak, extra):
+    """Net flow into one chamber at pressure p, m³/s: valve lands
+    k·(open_in·g(p_S − p) − open_out·g(p − p_0)), minus leak·p, plus ``extra``
+    (the pressure-independent rest: leakage from the other chamber and piston
+    displacement)."""
+    return (k * (open_in * orifice(p_supply - p, p_cr) - open_out * orifice(p - p_tank, p_cr))
+            - leak * p + extra)
+
+
+def chamber_inflow_slope(p, k, p_cr, open_in, open_out, p_supply, p_tank, leak):
+    """∂(chamber_inflow)/∂p, m³/(s·Pa), always ≤ 0."""
+    return (-k * (open_in * orifice_slope(p_supply - p, p_cr)
+                  + open_out * orifice_slope(p - p_tank, p_cr)) - leak)
+
+
+def implicit_chamber_pressure(p, dt, gain, k, p_cr, open_in, open_out, p_supply, p_tank,
+                              leak, extra, p_floor, tol=1e-6, max_iter=40):
+    """One implicit-Euler step p' = p + dt·gain·q(p') of a chamber pressure, Pa.
+
+    q is :func:`chamber_inflow`, strictly decreasing in p, and gain = E/V
+    (Pa/m³), so h(p') = p' − p − dt·gain·q(p') is strictly increasing: the root
+    is unique and bracketed by p and the explicit estimate p + dt·gain·q(p).
+    Safeguarded Newton; p' is floored at p_floor (cavitation).  Unconditionally
+    stable: the oil column's stiff orifice time constant (a few µs when a
+    chamber nears supply or tank pressure) never limits the step.
+    """
+    args = (k, p_cr, open_in, open_out, p_supply, p_tank, leak)
+    q0 = chamber_inflow(p, *args, extra)
+    explicit = p + dt * gain * q0
+    lo, hi = (p, explicit) if explicit >= p else (explicit, p)
+    x = p + dt * gain * q0 / (1.0 - dt * gain * chamber_inflow_slope(p, *args))
+    if not lo <= x <= hi:
+        x = 0.5 * (lo + hi)
+    for _ in range(max_iter):
+        h = x - p - dt * gain * chamber_inflow(x, *args, extra)
+        if h > 0.0:
+            hi = x
+        else:
+            lo = x
+        x_new = x - h / (1.0 - dt * gain * chamber_inflow_slope(x, *args))
+        if not lo <= x_new <= hi:
+            x_new = 0.5 * (lo + hi)
+        done = abs(x_new - x) <= tol
+        x = x_new
+        if done:
+            break
+    return x if x > p_floor else p_floor

@@ -1,0 +1,212 @@
+"""The MuJoCo adapter: chamber pressures as activation states of actuator ``cylinder``.
+
+``mjcb_act_dyn`` advances the pressures (and the spool, if modelled) over one
+physics step with the pure equations of :mod:`bbw_mj.hydraulics` and writes
+``act_dot = (p' − p)/dt``, so MuJoCo's Euler update of the activations lands
+exactly on p'.  ``mjcb_act_bias`` returns the force p1'·A1 − p2'·A2 computed
+from the *new* pressures: the oil column then acts on the velocity update
+symplectically (pressure from the old velocity, velocity from the new
+pressure), which keeps the 400 Hz – 1 kHz hydraulic mode undamped by the
+numerics.  The pressure update itself is implicit (stiff orifice).  Valid for
+the Euler and implicit(fast) integrators, whose activation update is Euler;
+RK4 is refused.
+
+MuJoCo callbacks are process-global: :func:`hydraulics_installed` registers
+plants per model and restores the previous callbacks on exit.  Compile models
+*before* entering it: MuJoCo's compiler runs the pipeline once, and the
+bindings raise "Python exception raised" if a Python callback is installed.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+from typing import Iterator
+
+import mujoco
+import numpy as np
+import scipy.linalg
+
+from .errors import BbwError
+from .hydraulics import implicit_chamber_pressure, orifice, bulk_modulus
+from .params import Testbed
+
+
+class PlantConfigError(BbwError):
+    """The compiled model cannot host the hydraulic plant as configured."""
+
+
+class HydraulicCylinder:
+    """Hydraulics of the ``cylinder`` actuator of one compiled model."""
+
+    def __init__(self, model: mujoco.MjModel, testbed: Testbed,
+                 actuator: str = "cylinder", joint: str = "piston_slide"):
+        if model.opt.integrator == mujoco.mjtIntegrator.mjINT_RK4:
+            raise PlantConfigError(
+                "integrator RK4 evaluates the callbacks four times per step; the hydraulic "
+                "plant needs Euler, implicit or implicitfast (docs/numerics.md)")
+        act = model.actuator(actuator)
+        self.actuator_id = act.id
+        self.act_adr = int(model.actuator_actadr[act.id])
+        self.act_num = int(model.actuator_actnum[act.id])
+        spool = testbed.valve.spool_dynamics
+        if self.act_num != (4 if spool else 2):
+            raise PlantConfigError(
+                f"actuator '{actuator}' has actdim {self.act_num}; spool_dynamics={spool} "
+                f"needs {4 if spool else 2} (build the model from the same testbed)")
+        if model.actuator_actearly[act.id]:
+            raise PlantConfigError(f"actuator '{actuator}' must not set actearly")
+        jnt = model.joint(joint)
+        self.qpos_adr = int(jnt.qposadr[0])
+        self.dof_adr = int(jnt.dofadr[0])
+        self.model_address = model._address
+        self.dt = float(model.opt.timestep)
+        self.testbed = testbed
+        self._cache_constants(testbed)
+        # Last step's values, for sensors and logs.
+        self.q1 = self.q2 = self.q_leak = 0.0
+        self.valve_opening = 0.0
+        self.force = 0.0
+        self.cavitation_steps = 0
+        if spool:
+            w = 2 * math.pi * testbed.valve.spool_frequency
+            z = testbed.valve.spool_damping
+            a = np.array([[0.0, 1.0, 0.0], [-w * w, -2 * z * w, w * w], [0.0, 0.0, 0.0]])
+            e = scipy.linalg.expm(a * self.dt)   # exact zero-order-hold discretization
+            self._spool_ad = e[:2, :2].copy()
+            self._spool_bd = e[:2, 2].copy()
+
+    def _cache_constants(self, tb: Testbed) -> None:
+        c, f, v, fr = tb.cylinder, tb.fluid, tb.valve, tb.friction
+        self.A1, self.A2 = c.A1, c.A2
+        self.L, self.L0 = c.stroke, c.dead_length
+        self.k = v.flow_coefficient
+        self.p_cr = v.p_transition
+        self.underlap = v.underlap
+        self.p_supply, self.p_tank = f.p_supply, f.p_tank
+        self.p_floor = f.p_vapour
+        self.leak = fr.leakage
+        self.fluid = f
+        self.constant_modulus = f.air_fraction == 0.0
+
+    # -- MuJoCo callbacks ---------------------------------------------------
+    def act_dyn(self, m, d, i) -> float:
+        """Advance p1, p2 (and the spool) by one step; write act_dot."""
+        a = self.act_adr
+        dt = self.dt
+        act = d.act
+        p1 = act[a]
+        p2 = act[a + 1]
+        s = d.qpos[self.qpos_adr]
+        vel = d.qvel[self.dof_adr]
+        u = d.ctrl[self.actuator_id]
+        u = 1.0 if u > 1.0 else (-1.0 if u < -1.0 else u)
+        if self.act_num == 4:
+            x, xd = act[a + 2], act[a + 3]
+            ad, bd = self._spool_ad, self._spool_bd
+            xn = ad[0, 0] * x + ad[0, 1] * xd + bd[0] * u
+            xdn = ad[1, 0] * x + ad[1, 1] * xd + bd[1] * u
+            if xn > 1.0 or xn < -1.0:          # spool against its stop
+                xn = 1.0 if xn > 1.0 else -1.0
+                xdn = 0.0
+            d.act_dot[a + 2] = (xn - x) / dt
+            d.act_dot[a + 3] = (xdn - xd) / dt
+            x_open = xn
+        else:
+            x_open = u
+        ul = self.underlap
+        fwd = x_open + ul
+        fwd = fwd if fwd > 0.0 else 0.0
+        back = ul - x_open
+        back = back if back > 0.0 else 0.0
+        A1, A2 = self.A1, self.A2
+        v1 = A1 * (self.L0 + s)
+        v2 = A2 * (self.L + self.L0 - s)
+        if self.constant_modulus:
+            e1 = e2 = self.fluid.bulk_modulus
+        else:
+            e1 = bulk_modulus(p1, self.fluid)
+            e2 = bulk_modulus(p2, self.fluid)
+        k, pc, ps, pt, leak, floor = (self.k, self.p_cr, self.p_supply, self.p_tank,
+                                      self.leak, self.p_floor)
+        p1n = implicit_chamber_pressure(p1, dt, e1 / v1, k, pc, fwd, back, ps, pt, leak,
+                                        leak * p2 - A1 * vel, floor)
+        p2n = implicit_chamber_pressure(p2, dt, e2 / v2, k, pc, back, fwd, ps, pt, leak,
+                                        leak * p1 + A2 * vel, floor)
+        if p1n <= floor or p2n <= floor:
+            self.cavitation_steps += 1
+        d.act_dot[a] = (p1n - p1) / dt
+        d.act_dot[a + 1] = (p2n - p2) / dt
+        self.q1 = k * (fwd * orifice(ps - p1n, pc) - back * orifice(p1n - pt, pc))
+        self.q2 = k * (back * orifice(ps - p2n, pc) - fwd * orifice(p2n - pt, pc))
+        self.q_leak = leak * (p1n - p2)
+        self.valve_opening = x_open
+        self.force = p1n * A1 - p2n * A2
+        return 0.0
+
+    def act_bias(self, m, d, i) -> float:
+        """Force on the piston slide from the new pressures, N."""
+        return self.force
+
+    # -- helpers ------------------------------------------------------------
+    def pressures(self, data: mujoco.MjData) -> tuple[float, float]:
+        """(p1, p2) now, Pa."""
+        return float(data.act[self.act_adr]), float(data.act[self.act_adr + 1])
+
+    def set_pressures(self, data: mujoco.MjData, p1: float, p2: float) -> None:
+        data.act[self.act_adr] = p1
+        data.act[self.act_adr + 1] = p2
+
+
+# -- process-global callback dispatch --------------------------------------
+_PLANTS: dict[int, HydraulicCylinder] = {}
+_SAVED: list[tuple] = []
+
+
+def _dispatch_dyn(m, d, i):
+    plant = _PLANTS.get(m._address)
+    if plant is not None and i == plant.actuator_id:
+        return plant.act_dyn(m, d, i)
+    prev = _SAVED[0][0] if _SAVED else None
+    return prev(m, d, i) if prev is not None else 0.0
+
+
+def _dispatch_bias(m, d, i):
+    plant = _PLANTS.get(m._address)
+    if plant is not None and i == plant.actuator_id:
+        return plant.force
+    prev = _SAVED[0][1] if _SAVED else None
+    return prev(m, d, i) if prev is not None else 0.0
+
+
+@contextlib.contextmanager
+def hydraulics_installed(*plants: HydraulicCylinder) -> Iterator[None]:
+    """Install the hydraulic callbacks for ``plants``; restore the previous ones on exit.
+
+    Nested and concurrent uses (several models in one process) share one pair
+    of dispatching callbacks; a model without a registered plant falls through
+    to whatever callbacks were installed before.
+    """
+    added = []
+    for plant in plants:
+        if plant.model_address in _PLANTS and _PLANTS[plant.model_address] is not plant:
+            raise PlantConfigError("another hydraulic plant is already installed for this model")
+        if plant.model_address not in _PLANTS:
+            _PLANTS[plant.model_address] = plant
+            added.append(plant.model_address)
+    if not _SAVED:
+        _SAVED.append((mujoco.get_mjcb_act_dyn(), mujoco.get_mjcb_act_bias()))
+        mujoco.set_mjcb_act_dyn(_dispatch_dyn)
+        mujoco.set_mjcb_act_bias(_dispatch_bias)
+        owner = True
+    else:
+        owner = False
+    try:
+        yield
+    finally:
+        for address in added:
+            _PLANTS.pop(address, None)
+        if owner:
+            prev_dyn, prev_bias = _SAVED.pop()
+            mujoco.set_mjcb_act_dyn(prev_dyn)
+            mujoco.set_mjcb_act_bias(prev_bias)

@@ -1,0 +1,51 @@
+<!--
+  Isolated validation bench: the testbed's differential cylinder and servo
+  valve driving a mass on a slide with viscous damping, no lever (as fluid-power
+  tools validate a component on its own). x = piston axis, SI units.
+  bbw_mj.model.build_bench_spec sets the stroke, friction, masses and the
+  actuator from a testbed's parameters; the values here are its defaults.
+-->
+<mujoco model="bbw_cylinder_bench">
+  <compiler angle="radian" inertiafromgeom="false" autolimits="true"/>
+  <option timestep="2.5e-6" integrator="Euler" gravity="0 0 0">
+    <flag contact="disable"/>
+  </option>
+
+  <default>
+    <default class="bench">
+      <geom contype="0" conaffinity="0" density="0"/>
+      <joint type="slide" axis="1 0 0" limited="true" solreflimit="0.0002 1"
+             solimplimit="0.9999 0.9999 0.0001" damping="400" frictionloss="40"
+             solreffriction="0.0002 1" solimpfriction="0.9999 0.9999 0.0001"/>
+    </default>
+  </default>
+
+  <worldbody>
+    <body name="barrel" childclass="bench">
+      <geom type="cylinder" fromto="-0.06 0 0  0.01 0 0" size="0.0175" rgba="0.7 0.7 0.72 0.6"/>
+    </body>
+    <!-- Piston + load: m_piston 0.35 kg + load 5 kg by default. -->
+    <body name="piston" childclass="bench">
+      <joint name="piston_slide" range="0 0.055"/>
+      <inertial pos="0 0 0" mass="5.35" diaginertia="1e-6 1e-6 1e-6"/>
+      <geom type="box" size="0.02 0.02 0.02" rgba="0.3 0.3 0.8 1"/>
+    </body>
+  </worldbody>
+
+  <actuator>
+    <!-- Same actuator as the rig: act = [p1, p2] (+ spool), ctrl = U. -->
+    <general name="cylinder" joint="piston_slide" dyntype="user" actdim="2"
+             gaintype="fixed" gainprm="0" biastype="user"
+             ctrllimited="true" ctrlrange="-1 1" actlimited="false"/>
+  </actuator>
+
+  <sensor>
+    <jointpos name="piston_position" joint="piston_slide"/>
+    <jointvel name="piston_velocity" joint="piston_slide"/>
+    <actuatorfrc name="cylinder_force" actuator="cylinder"/>
+  </sensor>
+
+  <keyframe>
+    <key name="rest" qpos="0.048" act="3483118.762 5075000"/>
+  </keyframe>
+</mujoco>

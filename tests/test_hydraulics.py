@@ -1,0 +1,149 @@
+"""Pure hydraulic equations: eq. (3)–(7) against analytic values."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from bbw_mj import hydraulics as hy
+
+
+@pytest.fixture(scope="module")
+def tb(reference_testbed):
+    return reference_testbed
+
+
+def test_flow_coefficient_from_rating(tb):
+    v = tb.valve
+    assert v.flow_coefficient == pytest.approx(1.6667e-4 / math.sqrt(35e5), rel=1e-4)
+    # 10 L/min through one land at U = 1 and 35 bar drop (laminar transition < 0.01 %).
+    q = v.flow_coefficient * hy.orifice(35e5, v.p_transition)
+    assert q * 60000 == pytest.approx(10.0, rel=1e-4)
+
+
+def test_laminar_transition_below_half_percent_above_1bar(tb):
+    pcr = tb.valve.p_transition
+    dp = np.linspace(1e5, 100e5, 1000)
+    rel = 1 - hy.orifice(dp, pcr) / np.sqrt(dp)
+    assert rel.max() < 0.005 and rel.min() >= 0
+    assert rel[0] == pytest.approx(1 - (1 + (pcr / 1e5) ** 2) ** -0.25, rel=1e-9)
+
+
+def test_orifice_sign_preserving_and_smooth(tb):
+    pcr = tb.valve.p_transition
+    dp = np.linspace(-3e5, 3e5, 2001)
+    g = hy.orifice(dp, pcr)
+    np.testing.assert_allclose(g, -hy.orifice(-dp, pcr), atol=0)
+    assert np.all(np.diff(g) > 0)  # strictly increasing: reverse flow for reverse Δp
+    h = 1e-2
+    np.testing.assert_allclose(hy.orifice_slope(dp, pcr),
+                               (hy.orifice(dp + h, pcr) - hy.orifice(dp - h, pcr)) / (2 * h), rtol=1e-6)
+    assert hy.orifice_slope(0.0, pcr) == pytest.approx(1 / math.sqrt(pcr))
+
+
+def test_valve_flows_eq7_corrected(tb):
+    f, v = tb.fluid, tb.valve
+    k = v.flow_coefficient
+    p1, p2 = 40e5, 30e5
+    sq = lambda dp: hy.orifice(dp, v.p_transition)
+    # U > 0: supply → chamber 1, chamber 2 → tank (eq. 7 as printed).
+    q1, q2 = hy.valve_flows(0.5, p1, p2, v, f)
+    assert q1 == pytest.approx(0.5 * k * sq(f.p_supply - p1)) and q1 > 0
+    assert q2 == pytest.approx(-0.5 * k * sq(p2 - f.p_tank)) and q2 < 0
+    # U < 0 (erratum): chamber 1 → tank (Q1 < 0), supply → chamber 2 (Q2 > 0).
+    q1, q2 = hy.valve_flows(-0.5, p1, p2, v, f)
+    assert q1 == pytest.approx(-0.5 * k * sq(p1 - f.p_tank)) and q1 < 0
+    assert q2 == pytest.approx(0.5 * k * sq(f.p_supply - p2)) and q2 > 0
+    # Centred critical valve: no flow.
+    assert hy.valve_flows(0.0, p1, p2, v, f) == (0.0, 0.0)
+    # Chamber above supply: reverse flow back into the supply port.
+    q1, _ = hy.valve_flows(1.0, f.p_supply + 5e5, p2, v, f)
+    assert q1 < 0
+
+
+def test_underlap_leaks_when_centred(tb):
+    v = tb.valve
+    from dataclasses import replace
+    vu = replace(v, underlap=0.02)
+    f = tb.fluid
+    q1, q2 = hy.valve_flows(0.0, 50e5, 50e5, vu, f)
+    k = v.flow_coefficient
+    g = lambda dp: hy.orifice(dp, v.p_transition)
+    assert q1 == pytest.approx(0.02 * k * (g(f.p_supply - 50e5) - g(50e5 - f.p_tank)))
+    # Outside the underlap the valve is the critical one shifted by u.
+    assert hy.valve_flows(0.5, 40e5, 30e5, vu, f)[0] == pytest.approx(
+        hy.valve_flows(0.52, 40e5, 30e5, v, f)[0])
+
+
+def test_chamber_volumes_and_rates(tb):
+    c, f, fr = tb.cylinder, tb.fluid, tb.friction
+    v1, v2 = hy.chamber_volumes(0.048, c)
+    assert v1 == pytest.approx(c.A1 * 0.056) and v2 == pytest.approx(c.A2 * 0.015)
+    # Retracting the rod (ṡ < 0) with the valve closed raises p1 and lowers p2.
+    d1, d2 = hy.pressure_rates(0.048, -0.01, 40e5, 30e5, 0.0, 0.0, c, f, fr)
+    assert d1 == pytest.approx(f.bulk_modulus / v1 * c.A1 * 0.01)
+    assert d2 == pytest.approx(-f.bulk_modulus / v2 * c.A2 * 0.01)
+    assert hy.piston_force(40e5, 30e5, c) == pytest.approx(40e5 * c.A1 - 30e5 * c.A2)
+
+
+def test_bulk_modulus_with_air(tb):
+    from dataclasses import replace
+    f = tb.fluid
+    assert hy.bulk_modulus(5e5, f) == f.bulk_modulus
+    fa = replace(f, air_fraction=0.01)
+    p = np.array([2e5, 10e5, 50e5, 100e5])
+    e = hy.bulk_modulus(p, fa)
+    assert np.all(np.diff(e) > 0) and np.all(e < f.bulk_modulus)
+    n = fa.polytropic_exponent
+    expect = 1 / (1 / f.bulk_modulus + 0.01 * (fa.p_atm / p) ** (1 / n) / (n * p))
+    np.testing.assert_allclose(e, expect, rtol=1e-12)
+    assert e[0] < 0.1 * f.bulk_modulus and e[-1] > 0.9 * f.bulk_modulus
+
+
+def test_seal_friction(tb):
+    fr = tb.friction
+    assert hy.seal_friction(0.01, fr) == pytest.approx(400 * 0.01 + 40)
+    assert hy.seal_friction(-0.01, fr) == pytest.approx(-400 * 0.01 - 40)
+    assert hy.seal_friction(0.0, fr) == 0.0
+    assert hy.seal_friction(1e-3, fr, epsilon=1e-3) == pytest.approx(0.4 + 40 * math.tanh(1))
+    arr = hy.seal_friction(np.array([-1e-2, 0.0, 1e-2]), fr)
+    np.testing.assert_allclose(arr, [-44, 0, 44])
+
+
+def test_implicit_update_linear_exact():
+    """A linear chamber (no valve, leak only) has the closed-form implicit Euler step."""
+    p, dt, gain, leak = 50e5, 1e-4, 1e14, 1e-11
+    x = hy.implicit_chamber_pressure(p, dt, gain, 0.0, 1e4, 0.0, 0.0, 100e5, 1e5, leak,
+                                     leak * 20e5, 0.0)
+    assert x == pytest.approx((p + dt * gain * leak * 20e5) / (1 + dt * gain * leak), rel=1e-12)
+
+
+def test_implicit_update_never_overshoots_supply(tb):
+    """Huge steps toward supply pressure land below it, never beyond (stiff orifice)."""
+    f, v = tb.fluid, tb.valve
+    k = v.flow_coefficient
+    for dt in [1e-6, 1e-4, 1e-2, 1.0]:
+        x = hy.implicit_chamber_pressure(99e5, dt, 4e14, k, v.p_transition, 1.0, 0.0,
+                                         f.p_supply, f.p_tank, 0.0, 0.0, 1e3)
+        assert 99e5 < x <= f.p_supply
+    # The residual of the implicit equation is solved to the tolerance.
+    dt, gain = 1e-5, 4e13
+    x = hy.implicit_chamber_pressure(30e5, dt, gain, k, v.p_transition, 0.3, 0.0,
+                                     f.p_supply, f.p_tank, 0.0, -1e-5, 1e3)
+    q = hy.chamber_inflow(x, k, v.p_transition, 0.3, 0.0, f.p_supply, f.p_tank, 0.0, -1e-5)
+    assert abs(x - 30e5 - dt * gain * q) < 1e-3
+
+
+def test_hydraulic_frequency(tb):
+    c, f = tb.cylinder, tb.fluid
+    v1, v2 = hy.chamber_volumes(0.048, c)
+    k = c.A1 ** 2 * f.bulk_modulus / v1 + c.A2 ** 2 * f.bulk_modulus / v2
+    assert hy.hydraulic_frequency(0.048, 40e5, 30e5, 7.0, c, f) == pytest.approx(math.sqrt(k / 7.0))
+
+
+def test_rest_pressures_balance(tb):
+    p1, p2 = hy.rest_pressures(tb.cylinder, tb.fluid)
+    assert hy.piston_force(p1, p2, tb.cylinder) == pytest.approx(0.0, abs=1e-9)
+    assert tb.fluid.p_tank < p1 < tb.fluid.p_supply and tb.fluid.p_tank < p2 < tb.fluid.p_supply
