@@ -162,21 +162,46 @@ def implicit_chamber_pressure(p, dt, gain, k, p_cr, open_in, open_out, p_supply,
     Safeguarded Newton; p' is floored at p_floor (cavitation).  Unconditionally
     stable: the oil column's stiff orifice time constant (a few µs when a
     chamber nears supply or tank pressure) never limits the step.
+
+    This runs twice per physics step, so :func:`chamber_inflow` and
+    :func:`chamber_inflow_slope` are inlined here (scalar floats only);
+    ``tests/test_hydraulics.py`` checks the two agree.
     """
-    args = (k, p_cr, open_in, open_out, p_supply, p_tank, leak)
-    q0 = chamber_inflow(p, *args, extra)
-    explicit = p + dt * gain * q0
+    c = dt * gain
+    pc2 = p_cr * p_cr
+    kin, kout = k * open_in, k * open_out
+
+    def q_dq(x):
+        q = extra - leak * x
+        dq = -leak
+        if kin:
+            y = p_supply - x
+            r = y * y + pc2
+            r4 = r ** 0.25
+            q += kin * y / r4
+            dq -= kin * (0.5 * y * y + pc2) / (r * r4)
+        if kout:
+            y = x - p_tank
+            r = y * y + pc2
+            r4 = r ** 0.25
+            q -= kout * y / r4
+            dq -= kout * (0.5 * y * y + pc2) / (r * r4)
+        return q, dq
+
+    q0, dq0 = q_dq(p)
+    explicit = p + c * q0
     lo, hi = (p, explicit) if explicit >= p else (explicit, p)
-    x = p + dt * gain * q0 / (1.0 - dt * gain * chamber_inflow_slope(p, *args))
+    x = p + c * q0 / (1.0 - c * dq0)
     if not lo <= x <= hi:
         x = 0.5 * (lo + hi)
     for _ in range(max_iter):
-        h = x - p - dt * gain * chamber_inflow(x, *args, extra)
+        q, dq = q_dq(x)
+        h = x - p - c * q
         if h > 0.0:
             hi = x
         else:
             lo = x
-        x_new = x - h / (1.0 - dt * gain * chamber_inflow_slope(x, *args))
+        x_new = x - h / (1.0 - c * dq)
         if not lo <= x_new <= hi:
             x_new = 0.5 * (lo + hi)
         done = abs(x_new - x) <= tol

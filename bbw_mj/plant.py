@@ -68,13 +68,14 @@ class HydraulicCylinder:
         self.valve_opening = 0.0
         self.force = 0.0
         self.cavitation_steps = 0
+        self._data = None
         if spool:
             w = 2 * math.pi * testbed.valve.spool_frequency
             z = testbed.valve.spool_damping
             a = np.array([[0.0, 1.0, 0.0], [-w * w, -2 * z * w, w * w], [0.0, 0.0, 0.0]])
             e = scipy.linalg.expm(a * self.dt)   # exact zero-order-hold discretization
-            self._spool_ad = e[:2, :2].copy()
-            self._spool_bd = e[:2, 2].copy()
+            self._spool_ad = e[:2, :2].tolist()
+            self._spool_bd = e[:2, 2].tolist()
 
     def _cache_constants(self, tb: Testbed) -> None:
         c, f, v, fr = tb.cylinder, tb.fluid, tb.valve, tb.friction
@@ -90,27 +91,36 @@ class HydraulicCylinder:
         self.constant_modulus = f.air_fraction == 0.0
 
     # -- MuJoCo callbacks ---------------------------------------------------
+    def _bind(self, d) -> None:
+        """Cache views of the MjData arrays the callback touches (they stay valid)."""
+        self._data = d
+        self._act, self._act_dot = d.act, d.act_dot
+        self._qpos, self._qvel, self._ctrl = d.qpos, d.qvel, d.ctrl
+
     def act_dyn(self, m, d, i) -> float:
         """Advance p1, p2 (and the spool) by one step; write act_dot."""
+        if d is not self._data:
+            self._bind(d)
         a = self.act_adr
         dt = self.dt
-        act = d.act
-        p1 = act[a]
-        p2 = act[a + 1]
-        s = d.qpos[self.qpos_adr]
-        vel = d.qvel[self.dof_adr]
-        u = d.ctrl[self.actuator_id]
+        act = self._act
+        act_dot = self._act_dot
+        p1 = act.item(a)
+        p2 = act.item(a + 1)
+        s = self._qpos.item(self.qpos_adr)
+        vel = self._qvel.item(self.dof_adr)
+        u = self._ctrl.item(self.actuator_id)
         u = 1.0 if u > 1.0 else (-1.0 if u < -1.0 else u)
         if self.act_num == 4:
-            x, xd = act[a + 2], act[a + 3]
+            x, xd = act.item(a + 2), act.item(a + 3)
             ad, bd = self._spool_ad, self._spool_bd
-            xn = ad[0, 0] * x + ad[0, 1] * xd + bd[0] * u
-            xdn = ad[1, 0] * x + ad[1, 1] * xd + bd[1] * u
+            xn = ad[0][0] * x + ad[0][1] * xd + bd[0] * u
+            xdn = ad[1][0] * x + ad[1][1] * xd + bd[1] * u
             if xn > 1.0 or xn < -1.0:          # spool against its stop
                 xn = 1.0 if xn > 1.0 else -1.0
                 xdn = 0.0
-            d.act_dot[a + 2] = (xn - x) / dt
-            d.act_dot[a + 3] = (xdn - xd) / dt
+            act_dot[a + 2] = (xn - x) / dt
+            act_dot[a + 3] = (xdn - xd) / dt
             x_open = xn
         else:
             x_open = u
@@ -135,8 +145,8 @@ class HydraulicCylinder:
                                         leak * p1 + A2 * vel, floor)
         if p1n <= floor or p2n <= floor:
             self.cavitation_steps += 1
-        d.act_dot[a] = (p1n - p1) / dt
-        d.act_dot[a + 1] = (p2n - p2) / dt
+        act_dot[a] = (p1n - p1) / dt
+        act_dot[a + 1] = (p2n - p2) / dt
         self.q1 = k * (fwd * orifice(ps - p1n, pc) - back * orifice(p1n - pt, pc))
         self.q2 = k * (back * orifice(ps - p2n, pc) - fwd * orifice(p2n - pt, pc))
         self.q_leak = leak * (p1n - p2)

@@ -147,3 +147,22 @@ def test_rest_pressures_balance(tb):
     p1, p2 = hy.rest_pressures(tb.cylinder, tb.fluid)
     assert hy.piston_force(p1, p2, tb.cylinder) == pytest.approx(0.0, abs=1e-9)
     assert tb.fluid.p_tank < p1 < tb.fluid.p_supply and tb.fluid.p_tank < p2 < tb.fluid.p_supply
+
+
+def test_inlined_inflow_agrees_with_the_reference_functions(tb):
+    """implicit_chamber_pressure inlines chamber_inflow: its root solves the reference form."""
+    f, v = tb.fluid, tb.valve
+    k = v.flow_coefficient
+    rng = np.random.default_rng(3)
+    for _ in range(300):
+        p = rng.uniform(1e3, 120e5)
+        open_in, open_out = rng.choice([0.0, 0.3, 1.0]), rng.choice([0.0, 0.05, 0.7])
+        leak, extra = rng.choice([0.0, 1e-12]), rng.uniform(-2e-4, 2e-4)
+        dt, gain = 2.5e-6, rng.uniform(1e13, 5e14)
+        x = hy.implicit_chamber_pressure(p, dt, gain, k, v.p_transition, open_in, open_out,
+                                         f.p_supply, f.p_tank, leak, extra, 0.0)
+        if x == 0.0:
+            continue  # floored (cavitation)
+        q = hy.chamber_inflow(x, k, v.p_transition, open_in, open_out, f.p_supply, f.p_tank,
+                              leak, extra)
+        assert abs(x - p - dt * gain * q) < 1e-3

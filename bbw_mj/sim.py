@@ -1,0 +1,257 @@
+"""The simulation loop: physics steps, sampled sensors, held valve command, sinks.
+
+The loop owns timing.  The control period is a whole multiple of the physics
+step (checked).  At each sample t_k = k·T it reads the sensors, runs the
+reference generator and the controller exactly once, holds the valve command
+for the next T (zero-order hold, as on the rig's real-time computer), and
+pushes the driver's force (perpendicular to the lever, the scenario's value at
+the period's midpoint) onto ``pedal_pad``.  Every sample is recorded into arrays and handed
+to the injected sinks (MCAP writer, progress bar).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Protocol, Sequence
+
+import mujoco
+import numpy as np
+
+from .errors import ParameterError, SimulationDiverged
+from .kinematics import LeverKinematics
+from .model import RigIndex, build_spec, loop_gap
+from .params import Testbed
+from .plant import HydraulicCylinder, hydraulics_installed
+from .reference import ReferenceGenerator
+from .scenarios import Scenario
+from .sensors import SensorConfig, Sensors
+
+#: Channels recorded at every control sample (name → unit).
+CHANNELS = {
+    "time": "s",
+    "driver_force": "N",            # scenario force on the pad
+    "pad_force": "N",               # strain gauge, true
+    "pad_force_measured": "N",
+    "pedal_angle": "rad",
+    "pedal_angle_measured": "rad",
+    "pedal_travel": "m",            # r2·φ, true
+    "travel_feel": "m",             # eq. (1) solution s
+    "travel_feel_velocity": "m/s",
+    "travel_ref": "m",              # state-variable filtered s
+    "travel_ref_velocity": "m/s",
+    "travel_ref_acceleration": "m/s^2",
+    "travel_ref_jerk": "m/s^3",
+    "piston_position_ref": "m",
+    "piston_velocity_ref": "m/s",
+    "piston_acceleration_ref": "m/s^2",
+    "piston_jerk_ref": "m/s^3",
+    "piston_position": "m",
+    "piston_velocity": "m/s",
+    "tracking_error": "m",          # s_kd − s_k, true
+    "p1": "Pa",
+    "p2": "Pa",
+    "p1_measured": "Pa",
+    "p2_measured": "Pa",
+    "valve_command": "1",
+    "valve_command_unsaturated": "1",
+    "valve_opening": "1",           # spool position (= command for the ideal valve)
+    "flow_1": "m^3/s",
+    "flow_2": "m^3/s",
+    "piston_force": "N",            # p1·A1 − p2·A2
+    "loop_gap": "m",
+    "feel_phase": "1",              # +1 apply, −1 release, 0 stick
+}
+_PHASE = {"apply": 1.0, "release": -1.0, "stick": 0.0}
+
+
+class Sink(Protocol):
+    """Receives the run as it happens (e.g. the MCAP writer, a progress bar)."""
+
+    def start(self, info: dict) -> None: ...
+
+    def sample(self, index: int, values: dict, terms: dict) -> None: ...
+
+    def finish(self, status: str, message: str = "") -> None: ...
+
+
+@dataclass(frozen=True)
+class LoopTiming:
+    """Physics step and control period, s."""
+
+    physics_step: float
+    control_period: float
+
+    @property
+    def substeps(self) -> int:
+        return int(round(self.control_period / self.physics_step))
+
+    def __post_init__(self) -> None:
+        if not (self.physics_step > 0 and math.isfinite(self.physics_step)):
+            raise ParameterError("physics_step", self.physics_step, "> 0 s")
+        if not (self.control_period > 0 and math.isfinite(self.control_period)):
+            raise ParameterError("control_period", self.control_period, "> 0 s")
+        n = self.control_period / self.physics_step
+        if n < 1 - 1e-9 or abs(n - round(n)) > 1e-6 * n:
+            raise ParameterError("control_period", self.control_period,
+                                 f"a whole multiple of the physics step {self.physics_step:g} s",
+                                 f"ratio {n:.6g} is not an integer")
+
+
+@dataclass
+class SimResult:
+    """Arrays of every channel at the control rate, plus run facts."""
+
+    channels: dict[str, np.ndarray]
+    terms: dict[str, np.ndarray]
+    timing: LoopTiming
+    warnings: dict[str, int]
+    cavitation_steps: int
+    info: dict = field(default_factory=dict)
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        return self.channels[name]
+
+
+def simulate(testbed: Testbed, profile, scenario: Scenario, controller, *,
+             control_period: float = 1e-4, physics_step: float | None = None,
+             sensors: SensorConfig | None = None, duration: float | None = None,
+             sinks: Sequence[Sink] = (), reference_filter: dict | None = None,
+             controller_testbed: Testbed | None = None, init=None) -> SimResult:
+    """Run one closed-loop case; return every channel at the control rate.
+
+    ``controller`` is an object of the protocol in ``controllers.base``, built
+    for ``control_period``; the reference generator uses the controller's own
+    model (``controller_testbed``, default ``controller.model`` or the plant).
+    ``init(model, data, plant)`` may change the state after the reset to rest
+    (tests start from an offset).  Raises :class:`SimulationDiverged` (after
+    finishing the sinks) when the state becomes non-finite or non-physical.
+    """
+    if profile.s_max > testbed.geometry.travel_max + 1e-12:
+        raise ParameterError("feel.s_max", profile.s_max,
+                             f"<= travel_max = {testbed.geometry.travel_max:g} m of testbed "
+                             f"'{testbed.name}'", f"profile '{profile.name}' needs more travel "
+                             "than the testbed serves")
+    spec = build_spec(testbed, timestep=physics_step)
+    model = spec.compile()
+    timing = LoopTiming(model.opt.timestep, control_period)
+    if abs(getattr(controller, "period", control_period) - control_period) > 1e-12:
+        raise ParameterError("control_period", control_period,
+                             f"the controller's period {controller.period:g} s",
+                             "controller built for another period")
+    data = mujoco.MjData(model)
+    idx = RigIndex.of(model)
+    plant = HydraulicCylinder(model, testbed)
+    ctrl_model = controller_testbed or getattr(controller, "model", None) or testbed
+    kin_ctrl = LeverKinematics.from_testbed(ctrl_model)
+    refgen = ReferenceGenerator(profile, kin_ctrl, control_period, **(reference_filter or {}))
+    sensor_cfg = sensors or SensorConfig()
+    sens = Sensors(sensor_cfg, testbed.geometry.phi_max)
+    T = duration if duration is not None else scenario.duration
+    n_samples = int(math.floor(T / control_period + 1e-9)) + 1
+    n_sub = timing.substeps
+    dt = timing.physics_step
+    r2 = testbed.geometry.r2
+    A1, A2 = testbed.cylinder.A1, testbed.cylinder.A2
+    ch = {name: np.empty(n_samples) for name in CHANNELS}
+    terms: dict[str, np.ndarray] = {}
+    info = {"testbed": testbed.name, "scenario": scenario.name, "controller": controller.name,
+            "control_period": control_period, "physics_step": dt, "samples": n_samples,
+            "duration": (n_samples - 1) * control_period}
+    for sink in sinks:
+        sink.start(info)
+
+    pad_body, pad_site = idx.pad_body, idx.pad_site
+    xfrc = data.xfrc_applied
+    site_xmat = data.site_xmat
+    qa, da, aa = plant.qpos_adr, plant.dof_adr, plant.act_adr
+    gauge = idx.sensor_pad_force
+    status, message = "ok", ""
+    k = 0
+    half_period = 0.5 * control_period
+    try:
+        with hydraulics_installed(plant):
+            mujoco.mj_resetDataKeyframe(model, data, idx.rest_key)
+            if init is not None:
+                init(model, data, plant)
+            mujoco.mj_forward(model, data)
+            refgen.reset(0.0)
+            for k in range(n_samples):
+                t = k * control_period
+                phi = data.qpos[idx.pedal_qpos]
+                p1, p2 = data.act[aa], data.act[aa + 1]
+                gauge_force = -data.sensordata[gauge]
+                meas = sens.sample(t, phi, p1, p2, gauge_force)
+                ref = refgen.step(meas.pad_force)
+                if k == 0:
+                    controller.reset(meas, ref)
+                cmd = controller.update(meas, ref)
+                data.ctrl[plant.actuator_id] = cmd.valve
+                s_k = data.qpos[qa]
+                row = (t, scenario.force_at(t), gauge_force, meas.pad_force, phi,
+                       meas.pedal_angle, r2 * phi, ref.travel, ref.travel_velocity,
+                       *ref.travel_f, *ref.piston, s_k, data.qvel[da], ref.piston[0] - s_k,
+                       p1, p2, meas.p1, meas.p2, cmd.valve, cmd.valve_unsaturated,
+                       plant.valve_opening if k else 0.0, plant.q1, plant.q2,
+                       p1 * A1 - p2 * A2, loop_gap(data, idx), _PHASE[ref.phase])
+                for name, value in zip(CHANNELS, row):
+                    ch[name][k] = value
+                for name, value in cmd.terms.items():
+                    arr = terms.get(name)
+                    if arr is None:
+                        arr = terms[name] = np.full(n_samples, np.nan)
+                    arr[k] = value
+                if sinks:
+                    values = {name: ch[name][k] for name in CHANNELS}
+                    for sink in sinks:
+                        sink.sample(k, values, cmd.terms)
+                if k == n_samples - 1:
+                    break
+                # The driver's force at the period's midpoint, held over the period
+                # (midpoint rule: O(T²·F̈) ≈ 1e-3 N on fast-apply), perpendicular
+                # to the lever; then all physics steps of the period in one call.
+                f = scenario.force_at(t + half_period)
+                m = site_xmat[pad_site]
+                xfrc[pad_body, 0] = f * m[0]
+                xfrc[pad_body, 1] = f * m[3]
+                xfrc[pad_body, 2] = f * m[6]
+                mujoco.mj_step(model, data, nstep=n_sub)
+                _check_state(data, plant, testbed, t + control_period)
+    except SimulationDiverged as err:
+        status, message = "diverged", str(err)
+        raise
+    except KeyboardInterrupt:
+        status, message = "interrupted", f"interrupted at t = {k * control_period:.6f} s"
+        raise
+    except Exception as err:  # noqa: BLE001 - the sinks must close on any error
+        status, message = "error", f"{type(err).__name__}: {err}"
+        raise
+    finally:
+        for sink in sinks:
+            sink.finish(status, message)
+    warnings = {mujoco.mjtWarning(i).name: int(w.number)
+                for i, w in enumerate(data.warning) if w.number}
+    info["status"] = status
+    return SimResult(ch, terms, timing, warnings, plant.cavitation_steps, info)
+
+
+def _check_state(data, plant: HydraulicCylinder, testbed: Testbed, t: float) -> None:
+    """Raise SimulationDiverged on a non-finite or non-physical state."""
+    a = plant.act_adr
+    p1, p2 = data.act[a], data.act[a + 1]
+    s, v = data.qpos[plant.qpos_adr], data.qvel[plant.dof_adr]
+    finite = (math.isfinite(p1) and math.isfinite(p2) and math.isfinite(s) and math.isfinite(v)
+              and np.isfinite(data.qpos).all() and np.isfinite(data.qvel).all())
+    p_max = 10.0 * max(testbed.fluid.p_supply, 1e6)
+    what = None
+    if not finite:
+        what = "non-finite state"
+    elif p1 > p_max or p2 > p_max:
+        what = f"chamber pressure above {p_max / 1e5:g} bar"
+    elif not -1e-3 <= s <= testbed.cylinder.stroke + 1e-3:
+        what = "piston more than 1 mm beyond its end stops"
+    elif abs(v) > 100.0:
+        what = "piston speed above 100 m/s"
+    if what:
+        raise SimulationDiverged(t, what, {"s_k": s, "v_k": v, "p1": p1, "p2": p2,
+                                           "pedal_angle": float(data.qpos[0])})
