@@ -186,6 +186,10 @@ def simulate(testbed: Testbed, profile, scenario: Scenario, controller, *,
                 if k == 0:
                     controller.reset(meas, ref)
                 cmd = controller.update(meas, ref)
+                if not math.isfinite(cmd.valve):
+                    raise SimulationDiverged(t, f"non-finite valve command {cmd.valve!r} from "
+                                             f"controller '{controller.name}'",
+                                             _state(data, plant))
                 data.ctrl[plant.actuator_id] = cmd.valve
                 s_k = data.qpos[qa]
                 row = (t, scenario.force_at(t), gauge_force, meas.pad_force, phi,
@@ -235,8 +239,26 @@ def simulate(testbed: Testbed, profile, scenario: Scenario, controller, *,
     return SimResult(ch, terms, timing, warnings, plant.cavitation_steps, info)
 
 
+#: MuJoCo warnings after which it has reset or clamped the state: a divergence.
+_FATAL_WARNINGS = tuple(int(w) for w in (mujoco.mjtWarning.mjWARN_BADQACC,
+                                         mujoco.mjtWarning.mjWARN_BADQPOS,
+                                         mujoco.mjtWarning.mjWARN_BADQVEL,
+                                         mujoco.mjtWarning.mjWARN_BADCTRL))
+
+
+def _state(data, plant: HydraulicCylinder) -> dict[str, float]:
+    a = plant.act_adr
+    return {"s_k": float(data.qpos[plant.qpos_adr]), "v_k": float(data.qvel[plant.dof_adr]),
+            "p1": float(data.act[a]), "p2": float(data.act[a + 1]),
+            "pedal_angle": float(data.qpos[0])}
+
+
 def _check_state(data, plant: HydraulicCylinder, testbed: Testbed, t: float) -> None:
-    """Raise SimulationDiverged on a non-finite or non-physical state."""
+    """Raise SimulationDiverged on a non-finite or non-physical state, or a MuJoCo reset."""
+    for w in _FATAL_WARNINGS:
+        if data.warning[w].number:
+            raise SimulationDiverged(t, f"MuJoCo {mujoco.mjtWarning(w).name} (it reset the "
+                                     f"state)", _state(data, plant))
     a = plant.act_adr
     p1, p2 = data.act[a], data.act[a + 1]
     s, v = data.qpos[plant.qpos_adr], data.qvel[plant.dof_adr]
@@ -253,5 +275,4 @@ def _check_state(data, plant: HydraulicCylinder, testbed: Testbed, t: float) -> 
     elif abs(v) > 100.0:
         what = "piston speed above 100 m/s"
     if what:
-        raise SimulationDiverged(t, what, {"s_k": s, "v_k": v, "p1": p1, "p2": p2,
-                                           "pedal_angle": float(data.qpos[0])})
+        raise SimulationDiverged(t, what, _state(data, plant))
