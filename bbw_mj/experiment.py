@@ -23,12 +23,12 @@ CONTROL_PERIOD = 1e-4
 def controller_for(name: str, setting):
     """The controller as configured for a setting (the realistic valve is known to lag)."""
     from controllers import make_controller
-    from controllers.feedback_linearization import FeedbackLinearizationConfig, valve_lag_of
+    from controllers.feedback_linearization import valve_lag_of
     options = {}
     if name == "feedback-linearization" and setting.plant.valve.spool_dynamics:
         v = setting.plant.valve
-        options["config"] = FeedbackLinearizationConfig(
-            valve_lag_compensation=True, valve_lag=valve_lag_of(v.spool_frequency, v.spool_damping))
+        options = {"valve_lag_compensation": True,
+                   "valve_lag": valve_lag_of(v.spool_frequency, v.spool_damping)}
     return make_controller(name, setting.controller_model, CONTROL_PERIOD, **options)
 
 

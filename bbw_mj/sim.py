@@ -108,6 +108,8 @@ class SimResult:
     warnings: dict[str, int]
     cavitation_steps: int
     info: dict = field(default_factory=dict)
+    metrics: dict | None = None          #: online metrics (always computed)
+    metrics_profile: object = None       #: the feel profile they were computed with
 
     def __getitem__(self, name: str) -> np.ndarray:
         return self.channels[name]
@@ -117,14 +119,16 @@ def simulate(testbed: Testbed, profile, scenario: Scenario, controller, *,
              control_period: float = 1e-4, physics_step: float | None = None,
              sensors: SensorConfig | None = None, duration: float | None = None,
              sinks: Sequence[Sink] = (), reference_filter: dict | None = None,
-             controller_testbed: Testbed | None = None, init=None) -> SimResult:
+             controller_testbed: Testbed | None = None, init=None,
+             record: bool = True) -> SimResult:
     """Run one closed-loop case; return every channel at the control rate.
 
     ``controller`` is an object of the protocol in ``controllers.base``, built
     for ``control_period``; the reference generator uses the controller's own
     model (``controller_testbed``, default ``controller.model`` or the plant).
     ``init(model, data, plant)`` may change the state after the reset to rest
-    (tests start from an offset).  Raises :class:`SimulationDiverged` (after
+    (tests start from an offset).  ``record=False`` keeps no arrays (memory flat
+    in the run's length: the sinks and the online metrics see every sample).  Raises :class:`SimulationDiverged` (after
     finishing the sinks) when the state becomes non-finite or non-physical.
     """
     if profile.s_max > testbed.geometry.travel_max + 1e-12:
@@ -153,7 +157,11 @@ def simulate(testbed: Testbed, profile, scenario: Scenario, controller, *,
     dt = timing.physics_step
     r2 = testbed.geometry.r2
     A1, A2 = testbed.cylinder.A1, testbed.cylinder.A2
-    ch = {name: np.empty(n_samples) for name in CHANNELS}
+    from .metrics import MetricsSink
+    metrics_sink = MetricsSink(profile)
+    sinks = [metrics_sink, *sinks]
+    n_rec = n_samples if record else 1
+    ch = {name: np.empty(n_rec) for name in CHANNELS}
     terms: dict[str, np.ndarray] = {}
     info = {"testbed": testbed.name, "scenario": scenario.name, "controller": controller.name,
             "control_period": control_period, "physics_step": dt, "samples": n_samples,
@@ -198,17 +206,17 @@ def simulate(testbed: Testbed, profile, scenario: Scenario, controller, *,
                        p1, p2, meas.p1, meas.p2, cmd.valve, cmd.valve_unsaturated,
                        plant.valve_opening if k else 0.0, plant.q1, plant.q2,
                        p1 * A1 - p2 * A2, loop_gap(data, idx), _PHASE[ref.phase])
+                j = k if record else 0
                 for name, value in zip(CHANNELS, row):
-                    ch[name][k] = value
+                    ch[name][j] = value
                 for name, value in cmd.terms.items():
                     arr = terms.get(name)
                     if arr is None:
-                        arr = terms[name] = np.full(n_samples, np.nan)
-                    arr[k] = value
-                if sinks:
-                    values = {name: ch[name][k] for name in CHANNELS}
-                    for sink in sinks:
-                        sink.sample(k, values, cmd.terms)
+                        arr = terms[name] = np.full(n_rec, np.nan)
+                    arr[j] = value
+                values = dict(zip(CHANNELS, map(float, row)))
+                for sink in sinks:
+                    sink.sample(k, values, cmd.terms)
                 if k == n_samples - 1:
                     break
                 # The driver's force at the period's midpoint, held over the period
@@ -236,7 +244,10 @@ def simulate(testbed: Testbed, profile, scenario: Scenario, controller, *,
     warnings = {mujoco.mjtWarning(i).name: int(w.number)
                 for i, w in enumerate(data.warning) if w.number}
     info["status"] = status
-    return SimResult(ch, terms, timing, warnings, plant.cavitation_steps, info)
+    if not record:
+        ch, terms = {}, {}
+    return SimResult(ch, terms, timing, warnings, plant.cavitation_steps, info,
+                     metrics_sink.metrics(warnings, plant.cavitation_steps), profile)
 
 
 #: MuJoCo warnings after which it has reset or clamped the state: a divergence.

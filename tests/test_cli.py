@@ -44,3 +44,76 @@ def test_bad_testbed_is_one_line_error(tmp_path):
     assert len(lines) == 1 and "malformed TOML" in lines[0] and str(bad) in lines[0]
     r = run_cli("summary", "--testbed", "nonexistent-bed")
     assert r.returncode == 2 and "unknown testbed" in r.stderr
+
+
+@pytest.mark.parametrize("sub", ["run", "inspect", "export", "plot"])
+def test_help_of_log_commands(sub):
+    r = run_cli(sub, "--help")
+    assert r.returncode == 0 and f"usage: bbw-mj {sub}" in r.stdout
+
+
+@pytest.fixture(scope="module")
+def short_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("run")
+    r = run_cli("run", "--duration", "0.05", "--quiet", "--out", str(out))
+    assert r.returncode == 0, r.stderr
+    assert "peak piston tracking error" in r.stdout
+    return out
+
+
+def test_run_writes_log_summary_and_plots(short_run):
+    import json
+    for name in ("run.mcap", "summary.json", "fig5_force_travel.png", "fig8_position.png",
+                 "fig9_velocity.png", "pressures_valve.png"):
+        assert (short_run / name).stat().st_size > 0, name
+    summary = json.loads((short_run / "summary.json").read_text())
+    assert summary["status"] == "ok" and summary["metrics"]["peak_piston_error_m"] < 1e-3
+
+
+def test_inspect_export_plot(short_run, tmp_path):
+    r = run_cli("inspect", str(short_run / "run.mcap"))
+    assert r.returncode == 0 and "/piston" in r.stdout and "501 messages" in r.stdout
+    assert "git_commit" in r.stdout and "params.toml" in r.stdout
+    csv = tmp_path / "x.csv"
+    r = run_cli("export", str(short_run / "run.mcap"), "--csv", str(csv))
+    assert r.returncode == 0
+    lines = csv.read_text().splitlines()
+    assert lines[0].startswith("# bbw-mj export") and "p1 [Pa]" in lines[0]
+    header = lines[1].split(",")
+    for col in ("time", "pedal_force", "pedal_angle", "pedal_travel", "pedal_travel_ref",
+                "piston_position", "piston_position_ref", "piston_velocity", "p1", "p2",
+                "valve_command"):
+        assert col in header
+    assert len(lines) == 2 + 501
+    r = run_cli("plot", str(short_run / "run.mcap"), "--out", str(tmp_path / "plots"))
+    assert r.returncode == 0 and (tmp_path / "plots" / "fig8_position.png").exists()
+
+
+@pytest.mark.parametrize("args, pattern", [
+    (["run", "--scenario", "no-such", "--duration", "0.01"], "unknown scenario"),
+    (["run", "--feel", "/nonexistent/feel.toml", "--duration", "0.01"], "not found"),
+    (["run", "--testbed", "/nonexistent/bed.toml", "--duration", "0.01"], "not found"),
+    (["inspect", "/nonexistent.mcap"], "no such file"),
+    (["export", "/nonexistent.mcap", "--csv", "/tmp/x.csv"], "no such file"),
+])
+def test_bad_input_one_line_errors(args, pattern, tmp_path):
+    r = run_cli(*args, "--out", str(tmp_path)) if args[0] == "run" else run_cli(*args)
+    assert r.returncode == 2, r.stderr
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and pattern in lines[0], r.stderr
+
+
+def test_malformed_csv_scenario_and_non_mcap_log(tmp_path):
+    bad = tmp_path / "trace.csv"
+    bad.write_text("time_s,force_N\n0,0\n0.1,abc\n")
+    r = run_cli("run", "--scenario", str(bad), "--out", str(tmp_path))
+    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1
+    assert "row 3" in r.stderr and str(bad) in r.stderr
+    notlog = tmp_path / "x.mcap"
+    notlog.write_text("hello")
+    for sub in (["inspect", str(notlog)], ["plot", str(notlog)],
+                ["export", str(notlog), "--csv", str(tmp_path / "y.csv")],
+                ["run", "--from", str(notlog), "--out", str(tmp_path)]):
+        r = run_cli(*sub)
+        assert r.returncode == 2 and "not an MCAP file" in r.stderr, (sub, r.stderr)
+        assert len(r.stderr.strip().splitlines()) == 1

@@ -1,0 +1,167 @@
+"""MCAP logs: exact round trip, schemas, CRCs, killed / interrupted / diverged runs, memory."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+import tomllib
+from pathlib import Path
+
+import jsonschema
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+
+from bbw_mj.errors import SimulationDiverged
+from bbw_mj.feel_profile import load_feel_profile
+from bbw_mj.mcap_log import McapSink, LogError, read_log
+from bbw_mj.run import RunSpec, execute, spec_from_log
+from bbw_mj.scenarios import BUILTIN, Scenario
+from bbw_mj.sim import CHANNELS, simulate
+from controllers.feedback_linearization import FeedbackLinearizingController
+
+
+def quick_spec(tb, duration=0.05, **kw):
+    return RunSpec(testbed=tb, feel=load_feel_profile("conventional"),
+                   scenario=BUILTIN["fast-apply"], duration=duration, **kw)
+
+
+def test_round_trip_exact_schemas_and_crcs(reference_testbed, tmp_path):
+    prof = load_feel_profile("conventional")
+    path = tmp_path / "a.mcap"
+    sink = McapSink(path, units=CHANNELS, attachments={"x.txt": ("text/plain", b"hello")},
+                    metadata={"seed": "1"})
+    r = simulate(reference_testbed, prof, BUILTIN["fast-apply"],
+                 FeedbackLinearizingController(reference_testbed, 1e-4), duration=0.12,
+                 sinks=[sink])
+    log = read_log(path)
+    ch = log.channels()
+    for name in CHANNELS:
+        assert np.array_equal(ch[name], r[name]), name        # bit for bit
+    for name, arr in r.terms.items():
+        assert np.array_equal(log.controller_terms[name], arr), name
+    # log_time is the simulation time in ns
+    np.testing.assert_array_equal(log.log_time_ns["/piston"], np.round(r["time"] * 1e9).astype(np.int64))
+    assert log.attachments["x.txt"] == b"hello" and log.metadata["run"] == {"seed": "1"}
+    assert log.status == "ok"
+    # Every message validates against its channel's JSON schema; CRCs checked by mcap itself.
+    with open(path, "rb") as fh:
+        reader = make_reader(fh, validate_crcs=True)
+        summary = reader.get_summary()
+        assert summary.statistics.message_count == len(r["time"]) * 8 + 2  # 8 topics + 2 events
+        validators = {}
+        for schema, channel, message in reader.iter_messages():
+            if channel.topic not in validators:
+                assert schema.encoding == "jsonschema" and channel.message_encoding == "json"
+                validators[channel.topic] = jsonschema.Draft202012Validator(json.loads(schema.data))
+            validators[channel.topic].validate(json.loads(message.data))
+    assert set(validators) >= {"/driver", "/piston", "/hydraulics", "/valve", "/controller", "/events"}
+
+
+def test_chunks_cover_at_most_a_tenth_of_a_second(reference_testbed, tmp_path):
+    out = execute(quick_spec(reference_testbed, duration=0.4), tmp_path, plots=False)
+    with open(out.log, "rb") as fh:
+        idx = make_reader(fh).get_summary().chunk_indexes
+    spans = [(c.message_end_time - c.message_start_time) / 1e9 for c in idx]
+    assert len(idx) >= 4 and max(spans) <= 0.1
+
+
+def test_rerun_from_log_is_bit_identical(reference_testbed, tmp_path):
+    from bbw_mj import presets
+    st = presets.realistic(reference_testbed)   # noise, spool and model error: everything matters
+    spec = quick_spec(st.plant, duration=0.08, controller_model=st.controller_model,
+                      sensors=st.sensors,
+                      controller_config={"valve_lag_compensation": True, "valve_lag": 0.0015})
+    a = execute(spec, tmp_path / "a", plots=False)
+    spec2 = spec_from_log(a.log)
+    b = execute(spec2, tmp_path / "b", plots=False)
+    la, lb = read_log(a.log), read_log(b.log)
+    for topic in la.topics:
+        for f in la.topics[topic]:
+            assert np.array_equal(la.topics[topic][f], lb.topics[topic][f]), (topic, f)
+    pa, pb = tomllib.loads(la.params_toml), tomllib.loads(lb.params_toml)
+    assert pa == pb and pa["sensors"]["pot_bits"] == 12
+    assert la.attachments["model.xml"] == lb.attachments["model.xml"]
+
+
+def test_divergence_leaves_a_complete_log(reference_testbed, tmp_path):
+    absurd = Scenario("absurd", 0.05, "ramps", (0.0, 0.01, 0.02), (0.0, 0.0, 1e18))
+    spec = RunSpec(testbed=reference_testbed, feel=load_feel_profile("conventional"),
+                   scenario=absurd)
+    with pytest.raises(SimulationDiverged):
+        execute(spec, tmp_path, plots=False)
+    log = read_log(tmp_path / "run.mcap")      # non-stream: summary and CRCs are there
+    assert log.status == "diverged"
+    assert "simulation diverged at t =" in log.events[-1]["message"]
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["status"] == "diverged" and "diverged" in summary["message"]
+
+
+def run_cli_background(args, cwd):
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    return subprocess.Popen([sys.executable, "-m", "bbw_mj.cli", *args], cwd=cwd, env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+
+
+def wait_for_growth(path: Path, size: int, proc, timeout=120.0):
+    t0 = time.time()
+    while time.time() - t0 < timeout:
+        if path.exists() and path.stat().st_size > size:
+            return
+        if proc.poll() is not None:
+            raise AssertionError(f"process ended early: {proc.stderr.read().decode()}")
+        time.sleep(0.05)
+    raise AssertionError("log did not grow")
+
+
+def test_sigkill_leaves_a_recoverable_stream(tmp_path):
+    out = tmp_path / "k"
+    proc = run_cli_background(["run", "--duration", "3", "--no-plots", "--quiet", "--out", str(out)],
+                              tmp_path)
+    wait_for_growth(out / "run.mcap", 1_500_000, proc)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait(timeout=30)
+    with pytest.raises(LogError, match="stream=True"):
+        read_log(out / "run.mcap")
+    log = read_log(out / "run.mcap", stream=True)
+    t = log.topics["/piston"]["time"]
+    assert len(t) > 100 and np.all(np.diff(t) > 0) and t[0] == 0.0
+    # every topic recovered up to the same last finished chunk (within one chunk)
+    assert abs(log.topics["/hydraulics"]["time"][-1] - t[-1]) <= 0.1
+
+
+def test_sigint_finishes_the_log_with_a_diagnostic(tmp_path):
+    out = tmp_path / "i"
+    proc = run_cli_background(["run", "--duration", "3", "--no-plots", "--quiet", "--out", str(out)],
+                              tmp_path)
+    wait_for_growth(out / "run.mcap", 1_500_000, proc)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err.decode()
+    log = read_log(out / "run.mcap")
+    assert log.status == "interrupted" and "interrupted at t =" in log.events[-1]["message"]
+    assert len(err.decode().strip().splitlines()) == 1
+
+
+def peak_rss_of_run(duration, tmp_path):
+    code = (
+        "import resource, sys\n"
+        "from bbw_mj.cli import main\n"
+        f"rc = main(['run', '--duration', '{duration}', '--no-plots', '--quiet', '--physics-step',"
+        " '2.5e-05', '--control-rate', '1000', '--scenario', 'sine', '--out', sys.argv[1]])\n"
+        "print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)\n")
+    r = subprocess.run([sys.executable, "-c", code, str(tmp_path / f"m{duration}")],
+                       capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr
+    return int(r.stdout.strip().splitlines()[-1]) / 1024.0   # MiB
+
+
+def test_memory_flat_in_run_length(tmp_path):
+    """A 60 s simulated run (no plots) peaks within a few MiB of a 6 s one."""
+    short = peak_rss_of_run(6, tmp_path)
+    long = peak_rss_of_run(60, tmp_path)
+    assert long - short < 8.0, (short, long)
