@@ -210,6 +210,12 @@ def cmd_plot(args) -> int:
     return 0
 
 
+def cmd_report(args) -> int:
+    from .report import write_report
+    print(f"wrote {write_report(args.log, args.out)}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="bbw-mj",
@@ -281,6 +287,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default=None, metavar="DIR", help="default: the log's folder")
     p.add_argument("--stream", action="store_true", help="read a truncated (killed) log")
     p.set_defaults(func=cmd_plot)
+
+    p = sub.add_parser("report", help="write one self-contained HTML review report of a log")
+    p.add_argument("log", metavar="LOG")
+    p.add_argument("--out", default=None, metavar="FILE.html", help="default: report.html beside the log")
+    p.set_defaults(func=cmd_report)
     return parser
 
 

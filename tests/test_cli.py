@@ -117,3 +117,14 @@ def test_malformed_csv_scenario_and_non_mcap_log(tmp_path):
         r = run_cli(*sub)
         assert r.returncode == 2 and "not an MCAP file" in r.stderr, (sub, r.stderr)
         assert len(r.stderr.strip().splitlines()) == 1
+
+
+def test_report_is_self_contained(short_run, tmp_path):
+    out = tmp_path / "r.html"
+    r = run_cli("report", str(short_run / "run.mcap"), "--out", str(out))
+    assert r.returncode == 0, r.stderr
+    text = out.read_text()
+    assert text.count("data:image/png;base64,") == 4
+    assert "http://" not in text and "https://" not in text and "<script" not in text
+    for needle in ("peak_piston_error_m", "git_commit", "[testbed.geometry]", "fast-apply"):
+        assert needle in text, needle

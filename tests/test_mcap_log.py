@@ -165,3 +165,14 @@ def test_memory_flat_in_run_length(tmp_path):
     short = peak_rss_of_run(6, tmp_path)
     long = peak_rss_of_run(60, tmp_path)
     assert long - short < 8.0, (short, long)
+
+
+def test_foxglove_layout_refers_to_logged_fields():
+    from bbw_mj.mcap_log import TOPICS
+    layout = json.loads((Path(__file__).resolve().parents[1] / "docs" / "foxglove-layout.json").read_text())
+    paths = [p["value"] for cfg in layout["configById"].values() for p in cfg["paths"]]
+    paths += [cfg["xAxisPath"]["value"] for cfg in layout["configById"].values() if "xAxisPath" in cfg]
+    assert len(paths) >= 10
+    for p in paths:
+        topic, field = p.rsplit(".", 1)
+        assert field in TOPICS[topic], p
