@@ -1,0 +1,130 @@
+"""Performance harness: µs per physics step of each layer, against a scipy solve_ivp loop.
+
+Run: ``python benchmarks/bench_performance.py [--duration 0.3] [--memory]``.
+Prints, side by side in one process, on the reference fast-apply run at the
+default settings (1.25 µs physics step, 10 kHz control):
+
+(a) the bare compiled model stepped by MuJoCo, no Python callbacks
+(b) with the hydraulic callbacks only (valve held)
+(c) the full closed loop (sensors, reference, controller), no log
+(d) the full loop with MCAP logging
+
+the ratios (b)/(a), (c)/(a), (d)/(a), the real-time factor of (d); the same
+scenario with ``benchmarks/scipy_baseline.py`` (solve_ivp) at matched
+accuracy and the speed ratio; with ``--memory`` the peak RSS of a 10 s and a
+100 s simulated run (coarse 25 µs step and 1 kHz control, to finish in
+minutes) in subprocesses.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import mujoco
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from bbw_mj.feel_profile import load_feel_profile  # noqa: E402
+from bbw_mj.mcap_log import McapSink  # noqa: E402
+from bbw_mj.model import build_model  # noqa: E402
+from bbw_mj.params import load_testbed  # noqa: E402
+from bbw_mj.plant import HydraulicCylinder, hydraulics_installed  # noqa: E402
+from bbw_mj.scenarios import BUILTIN  # noqa: E402
+from bbw_mj.sim import CHANNELS, simulate  # noqa: E402
+from controllers.feedback_linearization import FeedbackLinearizingController  # noqa: E402
+
+
+def per_step_bare(tb, n):
+    model = build_model(tb)
+    data = mujoco.MjData(model)
+    mujoco.mj_resetDataKeyframe(model, data, 0)
+    t0 = time.perf_counter()
+    mujoco.mj_step(model, data, nstep=n)
+    return (time.perf_counter() - t0) / n * 1e6
+
+
+def per_step_hydraulics(tb, n):
+    model = build_model(tb)
+    data = mujoco.MjData(model)
+    plant = HydraulicCylinder(model, tb)
+    with hydraulics_installed(plant):
+        mujoco.mj_resetDataKeyframe(model, data, 0)
+        data.ctrl[0] = 0.05
+        t0 = time.perf_counter()
+        for _ in range(n // 80):
+            mujoco.mj_step(model, data, nstep=80)
+        return (time.perf_counter() - t0) / (n // 80 * 80) * 1e6
+
+
+def per_step_loop(tb, duration, log: bool):
+    prof = load_feel_profile("conventional")
+    with tempfile.TemporaryDirectory() as tmp:
+        sinks = [McapSink(Path(tmp) / "b.mcap", units=CHANNELS, attachments={}, metadata={})] if log else []
+        t0 = time.perf_counter()
+        r = simulate(tb, prof, BUILTIN["fast-apply"], FeedbackLinearizingController(tb, 1e-4),
+                     duration=duration, sinks=sinks, record=not log)
+        wall = time.perf_counter() - t0
+    steps = duration / r.timing.physics_step
+    return wall / steps * 1e6, wall, r
+
+
+def memory_run(duration):
+    code = ("import resource, sys\nfrom bbw_mj.cli import main\n"
+            f"main(['run', '--duration', '{duration}', '--no-plots', '--quiet', '--physics-step', "
+            "'2.5e-05', '--control-rate', '1000', '--scenario', 'sine', '--out', sys.argv[1]])\n"
+            "print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)\n")
+    with tempfile.TemporaryDirectory() as tmp:
+        t0 = time.perf_counter()
+        out = subprocess.run([sys.executable, "-c", code, tmp], capture_output=True, text=True,
+                             check=True).stdout
+        return int(out.strip().splitlines()[-1]) / 1024.0, time.perf_counter() - t0
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--duration", type=float, default=0.3, help="simulated s of fast-apply")
+    ap.add_argument("--memory", action="store_true", help="also the 10 s / 100 s memory runs")
+    ap.add_argument("--no-scipy", action="store_true")
+    args = ap.parse_args()
+    tb = load_testbed()
+    print(f"machine: {platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}, "
+          f"mujoco {mujoco.__version__}")
+    n = 40000
+    a = per_step_bare(tb, n)
+    b = per_step_hydraulics(tb, n)
+    c, wall_c, rc = per_step_loop(tb, args.duration, log=False)
+    d, wall_d, _ = per_step_loop(tb, args.duration, log=True)
+    print(f"fast-apply, first {args.duration:g} s, physics step {rc.timing.physics_step * 1e6:g} µs, "
+          f"control {1 / rc.timing.control_period:g} Hz")
+    print(f"  (a) bare MuJoCo step            {a:8.2f} µs/step")
+    print(f"  (b) + hydraulic callbacks       {b:8.2f} µs/step   (b)/(a) = {b / a:5.2f}")
+    print(f"  (c) full closed loop            {c:8.2f} µs/step   (c)/(a) = {c / a:5.2f}  (target <= 2.5)")
+    print(f"  (d) closed loop + MCAP log      {d:8.2f} µs/step   (d)/(a) = {d / a:5.2f}")
+    rtf = args.duration / wall_d
+    print(f"  real-time factor of (d)         {rtf:8.3f}  (sim s per wall s; target >= 5)")
+    if not args.no_scipy:
+        from scipy_baseline import run_scipy
+        ts, ss, es, wall_s = run_scipy(args.duration)
+        mj_err = np.abs(rc["tracking_error"]).max()
+        sp_err = np.abs(es).max()
+        print(f"  scipy solve_ivp loop (LSODA)    {wall_s:8.2f} s wall vs (c) {wall_c:.2f} s:"
+              f" (c) is {wall_s / wall_c:5.2f}x faster (target >= 10)")
+        print(f"    peak tracking error: MuJoCo {mj_err * 1e6:.2f} µm, solve_ivp {sp_err * 1e6:.2f} µm;"
+              f" max |Δs_k| between them {np.abs(ss - rc['piston_position']).max() * 1e6:.2f} µm")
+    if args.memory:
+        for dur in (10, 100):
+            rss, wall = memory_run(dur)
+            print(f"  peak RSS of a {dur:>3} s simulated run (25 µs step, 1 kHz, no plots): "
+                  f"{rss:7.1f} MiB ({wall:.0f} s wall)")
+
+
+if __name__ == "__main__":
+    main()
