@@ -110,8 +110,16 @@ def _spec_from_args(args):
     return RunSpec(testbed=testbed, feel=load_feel_profile(args.feel),
                    scenario=load_scenario(args.scenario), controller=args.controller,
                    controller_config=config, controller_model=controller_model, sensors=sensors,
-                   control_period=1.0 / args.control_rate, physics_step=args.physics_step,
+                   control_period=_period(args.control_rate), physics_step=args.physics_step,
                    duration=args.duration)
+
+
+def _period(rate_hz: float) -> float:
+    import math
+    from .errors import ParameterError
+    if not (math.isfinite(rate_hz) and 10.0 <= rate_hz <= 1e6):
+        raise ParameterError("--control-rate", rate_hz, "10 <= rate <= 1e6 Hz")
+    return 1.0 / rate_hz
 
 
 def cmd_run(args) -> int:

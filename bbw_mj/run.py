@@ -40,6 +40,18 @@ class RunSpec:
     physics_step: float | None = None  #: s, None: the model's default
     duration: float | None = None    #: s, None: the scenario's
 
+    def __post_init__(self) -> None:
+        def bad(name, value, allowed):
+            raise ParameterError(name, value, allowed)
+        if not (isinstance(self.control_period, (int, float)) and math.isfinite(self.control_period)
+                and 0 < self.control_period <= 0.1):
+            bad("control_period", self.control_period, "0 < period <= 0.1 s (control rate >= 10 Hz)")
+        if self.physics_step is not None and not (math.isfinite(self.physics_step)
+                                                  and 0 < self.physics_step <= self.control_period):
+            bad("physics_step", self.physics_step, f"0 < step <= control period {self.control_period:g} s")
+        if self.duration is not None and not (math.isfinite(self.duration) and 0 <= self.duration <= 3600):
+            bad("duration", self.duration, "0 <= duration <= 3600 s")
+
     def build_controller(self):
         from controllers import make_controller
         return make_controller(self.controller, self.controller_model or self.testbed,

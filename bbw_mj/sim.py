@@ -152,6 +152,8 @@ def simulate(testbed: Testbed, profile, scenario: Scenario, controller, *,
     sensor_cfg = sensors or SensorConfig()
     sens = Sensors(sensor_cfg, testbed.geometry.phi_max)
     T = duration if duration is not None else scenario.duration
+    if not (math.isfinite(T) and 0 <= T <= 3600):
+        raise ParameterError("duration", T, "0 <= duration <= 3600 s")
     n_samples = int(math.floor(T / control_period + 1e-9)) + 1
     n_sub = timing.substeps
     dt = timing.physics_step

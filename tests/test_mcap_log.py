@@ -176,3 +176,23 @@ def test_foxglove_layout_refers_to_logged_fields():
     for p in paths:
         topic, field = p.rsplit(".", 1)
         assert field in TOPICS[topic], p
+
+
+def test_same_inputs_same_seed_bit_identical_messages(reference_testbed, tmp_path):
+    """Determinism: two runs of one spec give byte-identical messages and attachments
+    (only the run's own wall-clock time, in attachment create_time, may differ)."""
+    from bbw_mj import presets
+    st = presets.realistic(reference_testbed, seed=7)
+    spec = quick_spec(st.plant, duration=0.03, controller_model=st.controller_model,
+                      sensors=st.sensors)
+
+    def raw(path):
+        with open(path, "rb") as fh:
+            r = make_reader(fh)
+            msgs = [(c.topic, m.log_time, m.data) for _, c, m in r.iter_messages()]
+            atts = [(a.name, a.data) for a in r.iter_attachments()]
+        return msgs, atts
+
+    a = raw(execute(spec, tmp_path / "a", plots=False).log)
+    b = raw(execute(spec, tmp_path / "b", plots=False).log)
+    assert a == b and len(a[0]) > 1000
