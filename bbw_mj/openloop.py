@@ -65,7 +65,7 @@ def run_open_loop(testbed: Testbed, duration: float, valve: Callable[[float], fl
         rec["phi"] = np.empty(m_rec)
         rec["gap"] = np.empty(m_rec)
     qa, da, aa = plant.qpos_adr, plant.dof_adr, plant.act_adr
-    with hydraulics_installed(plant):
+    with hydraulics_installed(plant, data=data):
         mujoco.mj_resetDataKeyframe(model, data, model.key("rest").id)
         if init is not None:
             init(model, data, plant)

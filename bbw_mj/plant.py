@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import contextlib
 import math
+import os
 from typing import Iterator
 
 import mujoco
@@ -63,11 +64,12 @@ class HydraulicCylinder:
         self.dt = float(model.opt.timestep)
         self.testbed = testbed
         self._cache_constants(testbed)
-        # Last step's values, for sensors and logs.
-        self.q1 = self.q2 = self.q_leak = 0.0
-        self.valve_opening = 0.0
-        self.force = 0.0
-        self.cavitation_steps = 0
+        # Last step's values, for sensors and logs (see the properties below).
+        self._q1 = self._q2 = self._q_leak = 0.0
+        self._valve_opening = 0.0
+        self._force = 0.0
+        self._cavitation_steps = 0
+        self._native_state = None   # set while the compiled callbacks serve this plant
         self._data = None
         if spool:
             w = 2 * math.pi * testbed.valve.spool_frequency
@@ -144,19 +146,53 @@ class HydraulicCylinder:
         p2n = implicit_chamber_pressure(p2, dt, e2 / v2, k, pc, back, fwd, ps, pt, leak,
                                         leak * p1 + A2 * vel, floor)
         if p1n <= floor or p2n <= floor:
-            self.cavitation_steps += 1
+            self._cavitation_steps += 1
         act_dot[a] = (p1n - p1) / dt
         act_dot[a + 1] = (p2n - p2) / dt
-        self.q1 = k * (fwd * orifice(ps - p1n, pc) - back * orifice(p1n - pt, pc))
-        self.q2 = k * (back * orifice(ps - p2n, pc) - fwd * orifice(p2n - pt, pc))
-        self.q_leak = leak * (p1n - p2)
-        self.valve_opening = x_open
-        self.force = p1n * A1 - p2n * A2
+        self._q1 = k * (fwd * orifice(ps - p1n, pc) - back * orifice(p1n - pt, pc))
+        self._q2 = k * (back * orifice(ps - p2n, pc) - fwd * orifice(p2n - pt, pc))
+        self._q_leak = leak * (p1n - p2)
+        self._valve_opening = x_open
+        self._force = p1n * A1 - p2n * A2
         return 0.0
 
     def act_bias(self, m, d, i) -> float:
         """Force on the piston slide from the new pressures, N."""
-        return self.force
+        return self._force
+
+    def _value(self, index: int, attr: str) -> float:
+        st = self._native_state
+        return float(st[index]) if st is not None else getattr(self, attr)
+
+    @property
+    def force(self) -> float:
+        """Piston force of the last step, N."""
+        return self._value(0, "_force")
+
+    @property
+    def q1(self) -> float:
+        """Valve flow into chamber 1 in the last step, m³/s."""
+        return self._value(1, "_q1")
+
+    @property
+    def q2(self) -> float:
+        """Valve flow into chamber 2 in the last step, m³/s."""
+        return self._value(2, "_q2")
+
+    @property
+    def q_leak(self) -> float:
+        """Internal leakage 1 → 2 in the last step, m³/s."""
+        return self._value(3, "_q_leak")
+
+    @property
+    def valve_opening(self) -> float:
+        """Spool position (= command for the ideal valve) in the last step."""
+        return self._value(4, "_valve_opening")
+
+    @property
+    def cavitation_steps(self) -> int:
+        """Steps in which a chamber pressure sat at the cavitation floor."""
+        return int(self._value(5, "_cavitation_steps"))
 
     # -- helpers ------------------------------------------------------------
     def pressures(self, data: mujoco.MjData) -> tuple[float, float]:
@@ -184,19 +220,50 @@ def _dispatch_dyn(m, d, i):
 def _dispatch_bias(m, d, i):
     plant = _PLANTS.get(m._address)
     if plant is not None and i == plant.actuator_id:
-        return plant.force
+        return plant._force
     prev = _SAVED[0][1] if _SAVED else None
     return prev(m, d, i) if prev is not None else 0.0
 
 
+def _native_wanted(plants, data) -> bool:
+    if data is None or len(plants) != 1 or _PLANTS or _SAVED:
+        return False
+    if os.environ.get("BBW_MJ_NATIVE", "1") == "0":
+        return False
+    from . import plant_native
+    return plant_native.supports(plants[0])
+
+
 @contextlib.contextmanager
-def hydraulics_installed(*plants: HydraulicCylinder) -> Iterator[None]:
+def hydraulics_installed(*plants: HydraulicCylinder, data=None) -> Iterator[None]:
     """Install the hydraulic callbacks for ``plants``; restore the previous ones on exit.
 
-    Nested and concurrent uses (several models in one process) share one pair
-    of dispatching callbacks; a model without a registered plant falls through
-    to whatever callbacks were installed before.
+    With one plant and its ``data`` given, and numba importable, the compiled
+    callbacks of :mod:`bbw_mj.plant_native` run (same equations, bit-identical
+    results, ~3× faster; ``BBW_MJ_NATIVE=0`` disables them).  Otherwise nested
+    and concurrent uses (several models in one process) share one pair of
+    dispatching Python callbacks; a model without a registered plant falls
+    through to whatever callbacks were installed before.
     """
+    if _native_wanted(plants, data):
+        from . import plant_native
+        plant = plants[0]
+        saved = (mujoco.get_mjcb_act_dyn(), mujoco.get_mjcb_act_bias())
+        plant._native_state = plant_native.bind(plant, data)
+        dyn, bias = plant_native.callbacks()
+        mujoco.set_mjcb_act_dyn(dyn)
+        mujoco.set_mjcb_act_bias(bias)
+        try:
+            yield
+        finally:
+            mujoco.set_mjcb_act_dyn(saved[0])
+            mujoco.set_mjcb_act_bias(saved[1])
+            st = plant._native_state
+            plant._force, plant._q1, plant._q2, plant._q_leak, plant._valve_opening = st[:5]
+            plant._cavitation_steps = int(st[5])
+            plant._native_state = None
+            plant_native.unbind()
+        return
     added = []
     for plant in plants:
         if plant.model_address in _PLANTS and _PLANTS[plant.model_address] is not plant:

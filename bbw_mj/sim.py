@@ -180,7 +180,7 @@ def simulate(testbed: Testbed, profile, scenario: Scenario, controller, *,
     k = 0
     half_period = 0.5 * control_period
     try:
-        with hydraulics_installed(plant):
+        with hydraulics_installed(plant, data=data):
             mujoco.mj_resetDataKeyframe(model, data, idx.rest_key)
             if init is not None:
                 init(model, data, plant)

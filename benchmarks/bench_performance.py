@@ -55,7 +55,7 @@ def per_step_hydraulics(tb, n):
     model = build_model(tb)
     data = mujoco.MjData(model)
     plant = HydraulicCylinder(model, tb)
-    with hydraulics_installed(plant):
+    with hydraulics_installed(plant, data=data):
         mujoco.mj_resetDataKeyframe(model, data, 0)
         data.ctrl[0] = 0.05
         t0 = time.perf_counter()
