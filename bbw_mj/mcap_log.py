@@ -45,7 +45,7 @@ TOPICS = {
     "/piston": ("piston_position_ref", "piston_velocity_ref", "piston_acceleration_ref",
                 "piston_jerk_ref", "piston_position", "piston_velocity", "tracking_error"),
     "/hydraulics": ("p1", "p2", "p1_measured", "p2_measured", "flow_1", "flow_2",
-                    "piston_force"),
+                    "piston_force", "seal_friction"),
     "/valve": ("valve_command", "valve_command_unsaturated", "valve_opening"),
     "/diagnostics": ("loop_gap",),
 }

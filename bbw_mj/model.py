@@ -198,6 +198,20 @@ def apply_pad_force(model: mujoco.MjModel, data: mujoco.MjData, idx: RigIndex,
     data.xfrc_applied[idx.pad_body, :3] = force_N * data.site_xmat[idx.pad_site].reshape(3, 3)[:, 0]
 
 
+_FRICTION_DOF = int(mujoco.mjtConstraint.mjCNSTR_FRICTION_DOF)
+
+
+def seal_friction_force(data: mujoco.MjData, dof: int) -> float:
+    """Seal friction on the piston along +s_k in the last step, N (eq. 3 in the plant):
+    joint damping (viscous a_f·ṡ) plus the frictionloss constraint force (Coulomb, sticking)."""
+    force = float(data.qfrc_damper[dof])
+    n = data.nefc
+    if n:
+        rows = (data.efc_type[:n] == _FRICTION_DOF) & (data.efc_id[:n] == dof)
+        force += float(data.efc_force[:n][rows].sum())
+    return force
+
+
 def loop_gap(data: mujoco.MjData, idx: RigIndex) -> float:
     """Distance between rod eye and rod end, m (the loop-closure residual)."""
     return float(np.linalg.norm(data.site_xpos[idx.rod_eye_site] - data.site_xpos[idx.rod_end_site]))

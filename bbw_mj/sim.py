@@ -20,7 +20,7 @@ import numpy as np
 
 from .errors import ParameterError, SimulationDiverged
 from .kinematics import LeverKinematics
-from .model import RigIndex, build_spec, loop_gap
+from .model import RigIndex, build_spec, loop_gap, seal_friction_force
 from .params import Testbed
 from .plant import HydraulicCylinder, hydraulics_installed
 from .reference import ReferenceGenerator
@@ -59,6 +59,7 @@ CHANNELS = {
     "flow_1": "m^3/s",
     "flow_2": "m^3/s",
     "piston_force": "N",            # p1·A1 − p2·A2
+    "seal_friction": "N",           # eq. (3) in the plant: damping + frictionloss force
     "loop_gap": "m",
     "feel_phase": "1",              # +1 apply, −1 release, 0 stick
 }
@@ -207,7 +208,8 @@ def simulate(testbed: Testbed, profile, scenario: Scenario, controller, *,
                        *ref.travel_f, *ref.piston, s_k, data.qvel[da], ref.piston[0] - s_k,
                        p1, p2, meas.p1, meas.p2, cmd.valve, cmd.valve_unsaturated,
                        plant.valve_opening if k else 0.0, plant.q1, plant.q2,
-                       p1 * A1 - p2 * A2, loop_gap(data, idx), _PHASE[ref.phase])
+                       p1 * A1 - p2 * A2, seal_friction_force(data, da), loop_gap(data, idx),
+                       _PHASE[ref.phase])
                 j = k if record else 0
                 for name, value in zip(CHANNELS, row):
                     ch[name][j] = value

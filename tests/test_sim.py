@@ -102,3 +102,15 @@ def test_mujoco_reset_is_a_divergence(reference_testbed, profile):
         simulate(reference_testbed, profile, absurd, Scripted(1e-4, lambda t: 0.0), duration=0.05)
     assert "BADQACC" in str(info.value) or "non-finite" in str(info.value)
     assert 0.01 < info.value.time_s <= 0.02 + 1e-4
+
+
+def test_seal_friction_channel_is_eq3_while_sliding(reference_testbed, profile):
+    from controllers.feedback_linearization import FeedbackLinearizingController
+    r = simulate(reference_testbed, profile, BUILTIN["fast-apply"],
+                 FeedbackLinearizingController(reference_testbed, 1e-4), duration=0.25)
+    v, f = r["piston_velocity"], r["seal_friction"]
+    fr = reference_testbed.friction
+    sliding = np.abs(v) > 0.01
+    assert sliding.sum() > 500
+    expect = -(fr.viscous * v + fr.coulomb * np.sign(v))
+    np.testing.assert_allclose(f[sliding], expect[sliding], rtol=0.01)
