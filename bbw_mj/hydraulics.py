@@ -152,6 +152,40 @@ def chamber_inflow_slope(p, k, p_cr, open_in, open_out, p_supply, p_tank, leak):
                   + open_out * orifice_slope(p - p_tank, p_cr)) - leak)
 
 
+def spool_step(x, xd, u, a00, a01, a10, a11, b0, b1):
+    """One exact zero-order-hold step of the spool (position x, rate ẋ) under command u.
+
+    (a.., b..) is the discretized ẍ + 2ζω·ẋ + ω²·x = ω²·u; the spool stops at ±1.
+    Scalar floats (shared by the Python and the compiled plant callbacks).
+    """
+    xn = a00 * x + a01 * xd + b0 * u
+    xdn = a10 * x + a11 * xd + b1 * u
+    if xn > 1.0 or xn < -1.0:          # spool against its stop
+        xn = 1.0 if xn > 1.0 else -1.0
+        xdn = 0.0
+    return xn, xdn
+
+
+def land_flows(fwd, back, p1, p2, k, p_cr, p_supply, p_tank):
+    """(Q1, Q2), m³/s, for land openings fwd = P→A = B→T and back = A→T = P→B.
+
+    The scalar form of :func:`valve_flows` with the orifice inlined (shared by the
+    Python and the compiled plant callbacks, so both round identically).
+    """
+    pc2 = p_cr * p_cr
+    y = p_supply - p1
+    g_in = y / (y * y + pc2) ** 0.25
+    y = p1 - p_tank
+    g_out = y / (y * y + pc2) ** 0.25
+    q1 = k * (fwd * g_in - back * g_out)
+    y = p_supply - p2
+    g_in = y / (y * y + pc2) ** 0.25
+    y = p2 - p_tank
+    g_out = y / (y * y + pc2) ** 0.25
+    q2 = k * (back * g_in - fwd * g_out)
+    return q1, q2
+
+
 def implicit_chamber_pressure(p, dt, gain, k, p_cr, open_in, open_out, p_supply, p_tank,
                               leak, extra, p_floor, tol=1e-6, max_iter=40):
     """One implicit-Euler step p' = p + dt·gain·q(p') of a chamber pressure, Pa.

@@ -29,7 +29,7 @@ import numpy as np
 import scipy.linalg
 
 from .errors import BbwError
-from .hydraulics import implicit_chamber_pressure, orifice, bulk_modulus
+from .hydraulics import bulk_modulus, implicit_chamber_pressure, land_flows, spool_step
 from .params import Testbed
 
 
@@ -76,8 +76,8 @@ class HydraulicCylinder:
             z = testbed.valve.spool_damping
             a = np.array([[0.0, 1.0, 0.0], [-w * w, -2 * z * w, w * w], [0.0, 0.0, 0.0]])
             e = scipy.linalg.expm(a * self.dt)   # exact zero-order-hold discretization
-            self._spool_ad = e[:2, :2].tolist()
-            self._spool_bd = e[:2, 2].tolist()
+            #: (a00, a01, a10, a11, b0, b1) of the exact discretization
+            self._spool_coef = (*e[:2, :2].ravel().tolist(), *e[:2, 2].tolist())
 
     def _cache_constants(self, tb: Testbed) -> None:
         c, f, v, fr = tb.cylinder, tb.fluid, tb.valve, tb.friction
@@ -115,12 +115,7 @@ class HydraulicCylinder:
         u = 1.0 if u > 1.0 else (-1.0 if u < -1.0 else u)
         if self.act_num == 4:
             x, xd = act.item(a + 2), act.item(a + 3)
-            ad, bd = self._spool_ad, self._spool_bd
-            xn = ad[0][0] * x + ad[0][1] * xd + bd[0] * u
-            xdn = ad[1][0] * x + ad[1][1] * xd + bd[1] * u
-            if xn > 1.0 or xn < -1.0:          # spool against its stop
-                xn = 1.0 if xn > 1.0 else -1.0
-                xdn = 0.0
+            xn, xdn = spool_step(x, xd, u, *self._spool_coef)
             act_dot[a + 2] = (xn - x) / dt
             act_dot[a + 3] = (xdn - xd) / dt
             x_open = xn
@@ -149,8 +144,7 @@ class HydraulicCylinder:
             self._cavitation_steps += 1
         act_dot[a] = (p1n - p1) / dt
         act_dot[a + 1] = (p2n - p2) / dt
-        self._q1 = k * (fwd * orifice(ps - p1n, pc) - back * orifice(p1n - pt, pc))
-        self._q2 = k * (back * orifice(ps - p2n, pc) - fwd * orifice(p2n - pt, pc))
+        self._q1, self._q2 = land_flows(fwd, back, p1n, p2n, k, pc, ps, pt)
         self._q_leak = leak * (p1n - p2)
         self._valve_opening = x_open
         self._force = p1n * A1 - p2n * A2

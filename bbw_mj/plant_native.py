@@ -23,7 +23,7 @@ try:
 except ImportError:  # pragma: no cover - exercised where numba is absent
     numba = None
 
-from .hydraulics import implicit_chamber_pressure
+from .hydraulics import implicit_chamber_pressure, land_flows, spool_step
 
 #: Layout of the state vector shared with Python: force, q1, q2, q_leak, opening, cavitation.
 STATE_FIELDS = ("force", "q1", "q2", "q_leak", "valve_opening", "cavitation_steps")
@@ -39,6 +39,8 @@ if numba is not None:
         return sig, codegen
 
     _implicit = numba.njit(cache=True)(implicit_chamber_pressure)
+    _spool = numba.njit(cache=True)(spool_step)
+    _flows = numba.njit(cache=True)(land_flows)
     _SIG = types.float64(types.voidptr, types.voidptr, types.int32)
 
 
@@ -95,11 +97,7 @@ def _compile():
         if ints[8]:
             x = act[A + 2]
             xd = act[A + 3]
-            xn = par[13] * x + par[14] * xd + par[17] * u
-            xdn = par[15] * x + par[16] * xd + par[18] * u
-            if xn > 1.0 or xn < -1.0:
-                xn = 1.0 if xn > 1.0 else -1.0
-                xdn = 0.0
+            xn, xdn = _spool(x, xd, u, par[13], par[14], par[15], par[16], par[17], par[18])
             act_dot[A + 2] = (xn - x) / dt
             act_dot[A + 3] = (xdn - xd) / dt
             x_open = xn
@@ -119,17 +117,7 @@ def _compile():
             st[5] += 1.0
         act_dot[A] = (p1n - p1) / dt
         act_dot[A + 1] = (p2n - p2) / dt
-        # the same operations, in the same order, as hydraulics.orifice in plant.py
-        y = ps - p1n
-        g1 = y / (y * y + pc * pc) ** 0.25
-        y = p1n - pt
-        g2 = y / (y * y + pc * pc) ** 0.25
-        q1 = k * (fwd * g1 - back * g2)
-        y = ps - p2n
-        g1 = y / (y * y + pc * pc) ** 0.25
-        y = p2n - pt
-        g2 = y / (y * y + pc * pc) ** 0.25
-        q2 = k * (back * g1 - fwd * g2)
+        q1, q2 = _flows(fwd, back, p1n, p2n, k, pc, ps, pt)
         st[0] = p1n * A1 - p2n * A2
         st[1] = q1
         st[2] = q2
@@ -159,7 +147,7 @@ def bind(plant, data) -> np.ndarray:
     _INTS[:] = [data.act.size, data.qpos.size, data.qvel.size, data.ctrl.size,
                 plant.actuator_id, plant.act_adr, plant.qpos_adr, plant.dof_adr,
                 1 if plant.act_num == 4 else 0, 0]
-    spool = (list(np.ravel(plant._spool_ad)) + list(plant._spool_bd)) if plant.act_num == 4 else [0.0] * 6
+    spool = list(plant._spool_coef) if plant.act_num == 4 else [0.0] * 6
     _PARAMS[:] = [plant.dt, plant.A1, plant.A2, plant.L, plant.L0, plant.k, plant.p_cr,
                   plant.p_supply, plant.p_tank, plant.leak, plant.p_floor, plant.underlap,
                   plant.fluid.bulk_modulus, *spool, 0.0, 0.0, 0.0, 0.0, 0.0]

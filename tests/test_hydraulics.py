@@ -166,3 +166,13 @@ def test_inlined_inflow_agrees_with_the_reference_functions(tb):
         q = hy.chamber_inflow(x, k, v.p_transition, open_in, open_out, f.p_supply, f.p_tank,
                               leak, extra)
         assert abs(x - p - dt * gain * q) < 1e-3
+
+
+def test_scalar_land_flows_equal_valve_flows(tb):
+    f, v = tb.fluid, tb.valve
+    for x in (-0.7, -0.01, 0.0, 0.3, 1.0):
+        for p1, p2 in ((40e5, 30e5), (101e5, 0.5e5), (1e5, 99e5)):
+            fwd, back = max(x, 0.0), max(-x, 0.0)
+            got = hy.land_flows(fwd, back, p1, p2, v.flow_coefficient, v.p_transition,
+                                f.p_supply, f.p_tank)
+            np.testing.assert_allclose(got, hy.valve_flows(x, p1, p2, v, f), rtol=1e-13, atol=1e-22)
