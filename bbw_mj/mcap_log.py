@@ -147,7 +147,7 @@ class McapSink:
         ns = int(round(t * 1e9))
         add = self._writer.add_message
         dumps = json.dumps
-        for topic, (cid, fields) in self._channels.items():
+        for cid, fields in self._channels.values():
             msg = {"time": t}
             for f in fields:
                 v = values[f]
@@ -220,12 +220,12 @@ class LogData:
 def _messages(path: Path, stream: bool):
     from mcap.reader import make_reader
     from mcap.stream_reader import StreamReader
-    from mcap.records import Channel, Message, Schema
+    from mcap.records import Channel, Message
     f = open(path, "rb")
     try:
         if not stream:
             reader = make_reader(f, validate_crcs=True)
-            for schema, channel, message in reader.iter_messages():
+            for _schema, channel, message in reader.iter_messages():
                 yield "message", channel.topic, message
             for att in reader.iter_attachments():
                 yield "attachment", att.name, att.data

@@ -8,7 +8,6 @@ step; then the open-loop rig table at 1, 10, 50 and 100 ms.
 
 from __future__ import annotations
 
-import math
 import time
 
 import mujoco

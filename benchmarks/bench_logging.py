@@ -38,7 +38,7 @@ def encoding_cost(n=20000):
     fmt = {t: struct.Struct("<" + "d" * (len(f) + 1)) for t, f in TOPICS.items()}
     t0 = time.perf_counter()
     for _ in range(n):
-        for topic, fields in TOPICS.items():
+        for fields in TOPICS.values():
             json.dumps({"time": 0.1, **{f: values[f] for f in fields}}).encode()
     t_json = (time.perf_counter() - t0) / n
     t0 = time.perf_counter()

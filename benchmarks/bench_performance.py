@@ -13,7 +13,9 @@ the ratios (b)/(a), (c)/(a), (d)/(a), the real-time factor of (d); the same
 scenario with ``benchmarks/scipy_baseline.py`` (solve_ivp) at matched
 accuracy and the speed ratio; with ``--memory`` the peak RSS of a 10 s and a
 100 s simulated run (coarse 25 µs step and 1 kHz control, to finish in
-minutes) in subprocesses.
+minutes) in subprocesses; with ``--long`` a 10-minute simulated run (25 µs
+step, 1 kHz control, streamed to MCAP) with per-minute loop-gap, pressure and
+error maxima to show memory and drift.
 """
 
 from __future__ import annotations
@@ -88,11 +90,61 @@ def memory_run(duration):
         return int(out.strip().splitlines()[-1]) / 1024.0, time.perf_counter() - t0
 
 
+class WindowStats:
+    """Per-window maxima of the loop gap and pressure bounds (a loop sink)."""
+
+    def __init__(self, window_s):
+        self.window = window_s
+        self.rows = []
+
+    def start(self, info):
+        pass
+
+    def sample(self, index, v, terms):
+        w = int(v["time"] // self.window)
+        if w == len(self.rows):
+            self.rows.append([0.0, float("inf"), 0.0, float("inf"), 0.0, 0.0])
+        r = self.rows[w]
+        r[0] = max(r[0], v["loop_gap"])
+        r[1] = min(r[1], v["p1"], v["p2"])
+        r[2] = max(r[2], v["p1"], v["p2"])
+        r[4] = max(r[4], abs(v["tracking_error"]))
+
+    def finish(self, status, message=""):
+        pass
+
+
+def long_run(minutes=10.0):
+    """10 min simulated (sine force) at a coarse 25 µs step and 1 kHz control, streaming
+    to an MCAP log: peak RSS growth and drift of loop gap, pressure bounds and error."""
+    import resource
+    from bbw_mj.mcap_log import McapSink
+    tb = load_testbed()
+    stats = WindowStats(60.0)
+    rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    with tempfile.TemporaryDirectory() as tmp:
+        sink = McapSink(Path(tmp) / "long.mcap", units=CHANNELS, attachments={}, metadata={})
+        t0 = time.perf_counter()
+        simulate(tb, load_feel_profile("conventional"), BUILTIN["sine"],
+                 FeedbackLinearizingController(tb, 1e-3), control_period=1e-3,
+                 physics_step=2.5e-5, duration=minutes * 60, sinks=[sink, stats], record=False)
+        wall = time.perf_counter() - t0
+        size = (Path(tmp) / "long.mcap").stat().st_size
+    rss1 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    print(f"  long run: {minutes:g} min simulated in {wall:.0f} s wall, log {size / 1e6:.0f} MB, "
+          f"peak RSS {rss0:.0f} → {rss1:.0f} MiB")
+    print("    minute  max loop gap   p min     p max     peak |error|")
+    for i, (gap, pmin, pmax, _, err, _) in enumerate(stats.rows):
+        print(f"    {i:>6}  {gap * 1e6:9.4f} µm  {pmin / 1e5:6.2f} bar  {pmax / 1e5:6.2f} bar  "
+              f"{err * 1e3:8.4f} mm")
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--duration", type=float, default=0.3, help="simulated s of fast-apply")
     ap.add_argument("--memory", action="store_true", help="also the 10 s / 100 s memory runs")
     ap.add_argument("--no-scipy", action="store_true")
+    ap.add_argument("--long", action="store_true", help="also the 10 min simulated run")
     args = ap.parse_args()
     tb = load_testbed()
     print(f"machine: {platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}, "
@@ -119,6 +171,8 @@ def main():
               f" (c) is {wall_s / wall_c:5.2f}x faster (target >= 10)")
         print(f"    peak tracking error: MuJoCo {mj_err * 1e6:.2f} µm, solve_ivp {sp_err * 1e6:.2f} µm;"
               f" max |Δs_k| between them {np.abs(ss - rc['piston_position']).max() * 1e6:.2f} µm")
+    if args.long:
+        long_run()
     if args.memory:
         for dur in (10, 100):
             rss, wall = memory_run(dur)

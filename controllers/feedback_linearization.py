@@ -140,13 +140,11 @@ class FeedbackLinearizingController:
         self._eps = self.config.tanh_velocity
         self._K0, self._K1, self._K2 = self.config.gains
         T = self.period
-        self._Ad = np.array([[1.0, T, 0.5 * T * T], [0.0, 1.0, T], [0.0, 0.0, 1.0]])
         self._obs_gain = observer_gains(T, self.config.observer_bandwidth_hz)
         self.force_filter = DerivativeFilter(self.config.force_filter_hz, T)
         self._paper_mass = self.config.mass_model == "paper"
         self._tau_total = ((0.5 * self.period if self.config.hold_compensation else 0.0)
                            + (self.config.valve_lag if self.config.valve_lag_compensation else 0.0))
-        self._u_prev = 0.0
         self._s_hat = self._v_hat = self._a_hat = self._d_hat = self._a_model = 0.0
 
     # -- model pieces ---------------------------------------------------------
@@ -216,7 +214,6 @@ class FeedbackLinearizingController:
         self._d_hat = -self._a_model   # at rest: whatever holds the piston still
         self._a_hat = 0.0
         self.force_filter.reset(meas.pad_force)
-        self._u_prev = 0.0
 
     def update(self, meas: Measurement, ref: Reference) -> Command:
         T = self.period
@@ -250,7 +247,6 @@ class FeedbackLinearizingController:
         U, N, branch, terms = self.inverse(phi, s_eff, v_eff, a_eff, meas.p1, meas.p2,
                                            meas.pad_force, dF, v_cmd, vd, ad)
         u = saturate(U)
-        self._u_prev = u
         self._s_hat, self._v_hat, self._a_hat = s_hat, v_hat, a_hat
         self._d_hat, self._a_model = d_hat, a_model
         terms.update({"v": v_cmd, "N": N, "branch": branch, "s_hat": s_hat, "v_hat": v_hat,

@@ -5,7 +5,6 @@ from __future__ import annotations
 import dataclasses
 import math
 
-import mujoco
 import numpy as np
 import pytest
 from scipy.optimize import least_squares

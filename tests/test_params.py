@@ -133,7 +133,8 @@ def test_read_toml_is_data_only(tmp_path):
 
 
 def test_dataclasses_are_frozen(reference_testbed):
-    with pytest.raises(Exception):
+    import dataclasses
+    with pytest.raises(dataclasses.FrozenInstanceError):
         reference_testbed.geometry.r1 = 1.0  # type: ignore[misc]
     assert isinstance(reference_testbed, params.Testbed)
 

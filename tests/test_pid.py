@@ -47,7 +47,7 @@ def test_linear_model_matches_rig_valve_step(reference_testbed, direction):
     rel = {}
     for u in (0.002, 0.005):
         U = direction * u
-        r = run_open_loop(tb, 0.005, lambda t: U, lambda t: 0.0, record_every=4)
+        r = run_open_loop(tb, 0.005, lambda t, U=U: U, lambda t: 0.0, record_every=4)
         assert r.warnings == 0 and r.cavitation_steps == 0
         lin = linear_step(plant, direction, U, r.time.size, r.time[1] - r.time[0])
         rig = np.column_stack([r.s_k - r.s_k[0], r.v_k, r.p1 - r.p1[0], r.p2 - r.p2[0]])
