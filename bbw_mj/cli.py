@@ -296,6 +296,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--stream", action="store_true", help="read a truncated (killed) log")
     p.set_defaults(func=cmd_plot)
 
+    from .cli_geometry import register as register_geometry
+    register_geometry(sub)
+
     p = sub.add_parser("report", help="write one self-contained HTML review report of a log")
     p.add_argument("log", metavar="LOG")
     p.add_argument("--out", default=None, metavar="FILE.html", help="default: report.html beside the log")
