@@ -313,10 +313,7 @@ def main(argv: list[str] | None = None) -> int:
     args.argv = argv
     try:
         return args.func(args)
-    except BbwError as err:
-        print(f"bbw-mj {args.command}: error: {err}", file=sys.stderr)
-        return 2
-    except OSError as err:
+    except (BbwError, OSError) as err:
         print(f"bbw-mj {args.command}: error: {err}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

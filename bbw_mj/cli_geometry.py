@@ -2,7 +2,7 @@
 
 ``register(subparsers)`` adds them to the parser of :mod:`bbw_mj.cli`; errors are
 :class:`~bbw_mj.errors.BbwError` subclasses, which ``cli.main`` prints as one
-line (exit 2).  ``python -m bbw_mj.cli_geometry`` runs them on their own.
+line (exit 2).  ``python -m bbw_mj.cli_geometry`` is the whole ``bbw-mj`` command line.
 """
 
 from __future__ import annotations
@@ -215,21 +215,9 @@ def register(subparsers) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """These three subcommands alone, with ``bbw-mj``'s error handling."""
-    from .errors import BbwError
-    parser = argparse.ArgumentParser(prog="bbw-mj", description=__doc__.splitlines()[0])
-    register(parser.add_subparsers(dest="command", required=True, metavar="COMMAND"))
-    argv = sys.argv[1:] if argv is None else list(argv)
-    args = parser.parse_args(argv)
-    args.argv = argv
-    try:
-        return args.func(args)
-    except (BbwError, OSError) as err:
-        print(f"bbw-mj {args.command}: error: {err}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print(f"bbw-mj {args.command}: interrupted", file=sys.stderr)
-        return 130
+    """The ``bbw-mj`` command line (which includes these subcommands)."""
+    from .cli import main as bbw_main
+    return bbw_main(argv)
 
 
 if __name__ == "__main__":
