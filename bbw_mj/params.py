@@ -191,9 +191,11 @@ class Testbed:
         if g.s_k0 > c.stroke:
             raise ParameterError("geometry.s_k0", g.s_k0, f"0 <= s_k0 <= stroke = {c.stroke:g} m",
                                  "the rest position lies outside the stroke")
-        if g.l_c0 <= g.s_k0:
-            raise ParameterError("geometry.l_c0", g.l_c0, f"l_c0 > s_k0 = {g.s_k0:g} m",
-                                 "the cylinder body length l_c0 − s_k0 must be positive")
+        if g.l_c0 - g.s_k0 <= c.stroke:
+            raise ParameterError(
+                "geometry.l_c0", g.l_c0, f"l_c0 > s_k0 + stroke = {g.s_k0 + c.stroke:g} m",
+                "the closed (rod fully in) eye-to-eye length l_c0 − s_k0 must exceed the "
+                "stroke: no real cylinder of that stroke fits")
         # Linkage checks over the whole travel range (import here: kinematics
         # depends on this module's types).
         from .kinematics import check_linkage
@@ -216,7 +218,10 @@ def replace_fields(obj, changes: dict):
         else:
             direct[head] = value
     for head, sub in nested.items():
-        direct[head] = replace_fields(getattr(obj, head), sub)
+        try:
+            direct[head] = replace_fields(getattr(obj, head), sub)
+        except ParameterError as err:
+            raise err.with_context(prefix=head) from None
     return dataclasses.replace(obj, **direct)
 
 

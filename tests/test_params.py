@@ -120,8 +120,14 @@ def test_replace_dotted(reference_testbed):
     assert tb.geometry.r1 == 0.075 and tb.geometry.r2 == reference_testbed.geometry.r2
     with pytest.raises(ParameterError, match="unknown field"):
         reference_testbed.replace(**{"geometry.r9": 1.0})
-    with pytest.raises(ParameterError, match="r1"):
+    with pytest.raises(ParameterError, match="r1") as info:
         reference_testbed.replace(**{"geometry.r1": 0.5})  # r1 >= r2
+    assert info.value.field == "geometry.r1"
+
+
+def test_cylinder_must_fit_its_stroke(reference_testbed):
+    with pytest.raises(ParameterError, match="closed .* must exceed the stroke"):
+        reference_testbed.replace(**{"geometry.l_c0": 0.1, "geometry.s_k0": 0.048})
 
 
 def test_read_toml_is_data_only(tmp_path):
