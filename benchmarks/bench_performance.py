@@ -163,14 +163,23 @@ def main():
     rtf = args.duration / wall_d
     print(f"  real-time factor of (d)         {rtf:8.3f}  (sim s per wall s; target >= 5)")
     if not args.no_scipy:
+        # Identical physics for both: no dry friction (MuJoCo's sticks, solve_ivp's cannot).
         from scipy_baseline import run_scipy
-        ts, ss, es, wall_s = run_scipy(args.duration)
-        mj_err = np.abs(rc["tracking_error"]).max()
-        sp_err = np.abs(es).max()
-        print(f"  scipy solve_ivp loop (LSODA)    {wall_s:8.2f} s wall vs (c) {wall_c:.2f} s:"
-              f" (c) is {wall_s / wall_c:5.2f}x faster (target >= 10)")
-        print(f"    peak tracking error: MuJoCo {mj_err * 1e6:.2f} µm, solve_ivp {sp_err * 1e6:.2f} µm;"
-              f" max |Δs_k| between them {np.abs(ss - rc['piston_position']).max() * 1e6:.2f} µm")
+        tb0 = tb.replace(**{"friction.coulomb": 0.0})
+        _, wall_m, r0 = per_step_loop(tb0, args.duration, log=False)
+        r0_half = simulate(tb0, load_feel_profile("conventional"), BUILTIN["fast-apply"],
+                           FeedbackLinearizingController(tb0, 1e-4), duration=args.duration,
+                           physics_step=r0.timing.physics_step / 2)
+        mj_acc = np.abs(r0["piston_position"] - r0_half["piston_position"]).max()
+        ref = run_scipy(args.duration, rtol=1e-10, atol_scale=1e-12, testbed=tb0)
+        for rtol in (1e-6, 1e-7, 1e-8):
+            ts, ss, es, wall_s = run_scipy(args.duration, rtol=rtol, testbed=tb0)
+            acc = np.abs(ss - ref[1]).max()
+            print(f"  solve_ivp loop, rtol {rtol:g}: {wall_s:7.2f} s wall, own error {acc * 1e6:6.2f} µm"
+                  f" | MuJoCo {wall_m:.2f} s, halving change {mj_acc * 1e6:.2f} µm"
+                  f" → MuJoCo {wall_s / wall_m:5.2f}x faster (target >= 10)")
+        print(f"    the two models agree within {np.abs(ref[1] - r0['piston_position']).max() * 1e6:.2f} µm"
+              f" on s_k (no dry friction)")
     if args.long:
         long_run()
     if args.memory:

@@ -29,9 +29,13 @@ PLANT_TANH_VELOCITY = 1e-4  # m/s: the smoothed Coulomb law of the plant
 
 
 def run_scipy(duration: float, rtol: float = 1e-7, atol_scale: float = 1e-9,
-              period: float = 1e-4, scenario: str = "fast-apply"):
-    """Closed loop with solve_ivp; returns (time, piston position, tracking error, wall s)."""
-    tb = load_testbed()
+              period: float = 1e-4, scenario: str = "fast-apply", testbed=None):
+    """Closed loop with solve_ivp; returns (time, piston position, tracking error, wall s).
+
+    Pass a testbed with ``friction.coulomb = 0`` for a comparison with identical
+    physics (the MuJoCo plant's dry friction sticks; this one cannot).
+    """
+    tb = testbed or load_testbed()
     kin = LeverKinematics.from_testbed(tb)
     c, f, v, fr = tb.cylinder, tb.fluid, tb.valve, tb.friction
     sc = BUILTIN[scenario]
