@@ -94,12 +94,9 @@ def _spec_from_args(args):
     if args.spool_hz is not None:
         testbed = testbed.replace(**{"valve.spool_dynamics": True,
                                      "valve.spool_frequency": args.spool_hz})
-    if testbed.valve.spool_dynamics and args.controller == "feedback-linearization" \
-            and not args.no_valve_compensation:
-        from controllers.feedback_linearization import valve_lag_of
-        config = {"valve_lag_compensation": True,
-                  "valve_lag": valve_lag_of(testbed.valve.spool_frequency,
-                                            testbed.valve.spool_damping)}
+    if args.controller == "feedback-linearization" and not args.no_valve_compensation:
+        from controllers.feedback_linearization import valve_compensation_options
+        config = valve_compensation_options(testbed.valve)
     overrides = {k: v for k, v in (("pot_bits", args.pot_bits),
                                    ("pressure_noise", args.pressure_noise),
                                    ("force_noise", args.force_noise),

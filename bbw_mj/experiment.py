@@ -23,12 +23,9 @@ CONTROL_PERIOD = 1e-4
 def controller_for(name: str, setting):
     """The controller as configured for a setting (the realistic valve is known to lag)."""
     from controllers import make_controller
-    from controllers.feedback_linearization import valve_lag_of
-    options = {}
-    if name == "feedback-linearization" and setting.plant.valve.spool_dynamics:
-        v = setting.plant.valve
-        options = {"valve_lag_compensation": True,
-                   "valve_lag": valve_lag_of(v.spool_frequency, v.spool_damping)}
+    from controllers.feedback_linearization import valve_compensation_options
+    options = (valve_compensation_options(setting.plant.valve)
+               if name == "feedback-linearization" else {})
     return make_controller(name, setting.controller_model, CONTROL_PERIOD, **options)
 
 

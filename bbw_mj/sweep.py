@@ -587,11 +587,9 @@ def run_spec_for(testbed: Testbed, feel: FeelProfile, scenario: Scenario, *,
         st = presets.realistic(testbed, seed=seed)
         plant, model, sensors = st.plant, st.controller_model, st.sensors
     config: dict = {}
-    if plant.valve.spool_dynamics and controller == "feedback-linearization":
-        from controllers.feedback_linearization import valve_lag_of
-        config = {"valve_lag_compensation": True,
-                  "valve_lag": valve_lag_of(plant.valve.spool_frequency,
-                                            plant.valve.spool_damping)}
+    if controller == "feedback-linearization":
+        from controllers.feedback_linearization import valve_compensation_options
+        config = valve_compensation_options(plant.valve)
     return RunSpec(testbed=plant, feel=feel, scenario=scenario, controller=controller,
                    controller_config=config, controller_model=model, sensors=sensors,
                    control_period=control_period, physics_step=physics_step,

@@ -96,6 +96,15 @@ def valve_lag_of(spool_frequency_hz: float, spool_damping: float) -> float:
     return 2.0 * spool_damping / (2.0 * math.pi * spool_frequency_hz)
 
 
+def valve_compensation_options(valve) -> dict:
+    """Controller options for a plant valve with known spool dynamics: compensate its
+    delay 2ζ/ω_s (docs/control.md); no options for the ideal valve."""
+    if not valve.spool_dynamics:
+        return {}
+    return {"valve_lag_compensation": True,
+            "valve_lag": valve_lag_of(valve.spool_frequency, valve.spool_damping)}
+
+
 def observer_gains(T: float, bandwidth_hz: float) -> tuple[float, float, float]:
     """Gains L of the current-estimator x̂ = x̄ + L·(s − x̄₀) for x = (s, ṡ, d).
 
