@@ -135,7 +135,7 @@ def make_executor(workers: int | None = None, *, scheduler: str | None = None,
                                            silence_logs=logging.ERROR,
                                            env=dict(SINGLE_THREAD_ENV))
         client = distributed.Client(cluster)
-        return DaskExecutor(client, cluster, f"Dask LocalCluster on 127.0.0.1")
+        return DaskExecutor(client, cluster, "Dask LocalCluster on 127.0.0.1")
     if workers is None:
         workers = os.cpu_count() or 1
     if workers < 0:

@@ -118,14 +118,20 @@ def compute_metrics(result, profile=None) -> dict[str, float]:
     """The metrics of a finished run's arrays (same code as the online sink)."""
     if result.metrics is not None and (profile is None) == (result.metrics_profile is None):
         return dict(result.metrics)
+    return metrics_from_channels(result.channels, result.timing.control_period, profile,
+                                 result.warnings, result.cavitation_steps)
+
+
+def metrics_from_channels(ch, control_period: float, profile=None, warnings=None,
+                          cavitation_steps: int = 0) -> dict[str, float]:
+    """The metrics of channel arrays (a result or a log read back), through the online sink."""
     sink = MetricsSink(profile)
-    sink.start({"control_period": result.timing.control_period})
-    ch = result.channels
+    sink.start({"control_period": control_period})
     names = list(ch)
     for k in range(len(ch["time"])):
         sink.sample(k, {name: float(ch[name][k]) for name in names})
     sink.finish("ok")
-    return sink.metrics(result.warnings, result.cavitation_steps)
+    return sink.metrics(warnings, cavitation_steps)
 
 
 def feel_force_residual(result, profile, min_speed: float = MIN_FEEL_SPEED) -> np.ndarray:

@@ -21,7 +21,7 @@ def _metrics_rows(metrics: dict) -> str:
 def write_report(log_path: str | Path, out: str | Path | None = None) -> Path:
     """Write ``report.html`` beside the log (or to ``out``) from the log alone."""
     from .feel_profile import feel_profile_from_toml_table
-    from .metrics import MetricsSink
+    from .metrics import metrics_from_channels
     from .plots import review_plots
 
     log_path = Path(log_path)
@@ -30,13 +30,7 @@ def write_report(log_path: str | Path, out: str | Path | None = None) -> Path:
     scenario = tomllib.loads(log.attachments.get("scenario.toml", b"").decode())
     profile = feel_profile_from_toml_table(params["feel"])
     ch = log.channels()
-    sink = MetricsSink(profile)
-    sink.start({"control_period": params["run"]["control_period"]})
-    names = [n for n in ch if n != "time"] + ["time"]
-    for k in range(len(ch["time"])):
-        sink.sample(k, {n: float(ch[n][k]) for n in names})
-    sink.finish(log.status)
-    metrics = sink.metrics()
+    metrics = metrics_from_channels(ch, params["run"]["control_period"], profile)
     with tempfile.TemporaryDirectory() as tmp:
         plots = review_plots(ch, profile, tmp, title=params["run"]["controller"])
         images = {k: base64.b64encode(Path(p).read_bytes()).decode() for k, p in plots.items()}
