@@ -21,6 +21,7 @@ piston coordinate, from the kinetic energy T = ½·M_φ·φ̇² (docs/model.md):
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -79,6 +80,9 @@ class LeverKinematics:
         return np.stack([self.r2 * np.sin(phi), -self.r2 * np.cos(phi)], axis=-1)
 
     def _terms(self, phi):
+        """(d, d', d'', θ') at φ; plain floats for a scalar φ (the loop's fast path)."""
+        if isinstance(phi, (float, int)):        # np.float64 is a float
+            return self._terms_scalar(float(phi))
         phi = np.asarray(phi, dtype=float)
         sp, cp = np.sin(phi), np.cos(phi)
         cx, cz = self.mount
@@ -89,6 +93,19 @@ class LeverKinematics:
         d1 = (wx * dex + wz * dez) / d
         d2 = (self.r1 ** 2 - (wx * ex + wz * ez) - d1 ** 2) / d
         theta1 = (wx * dez - wz * dex) / d ** 2     # swing rate dθ/dφ
+        return d, d1, d2, theta1
+
+    def _terms_scalar(self, phi: float):
+        sp, cp = math.sin(phi), math.cos(phi)
+        r1, a = self.r1, self.alpha
+        cx, cz = self.l_c0 * math.cos(a), -r1 - self.l_c0 * math.sin(a)
+        ex, ez = r1 * sp, -r1 * cp
+        dex, dez = r1 * cp, r1 * sp
+        wx, wz = ex - cx, ez - cz
+        d = math.hypot(wx, wz)
+        d1 = (wx * dex + wz * dez) / d
+        d2 = (r1 * r1 - (wx * ex + wz * ez) - d1 * d1) / d
+        theta1 = (wx * dez - wz * dex) / (d * d)
         return d, d1, d2, theta1
 
     # -- piston coordinate --------------------------------------------------
@@ -154,7 +171,8 @@ class LeverKinematics:
 
     def effective_mass_derivatives(self, phi, h=1e-5):
         """(m, dm/ds_k, d²m/ds_k²) in kg, kg/m, kg/m² by central differences in φ."""
-        phi = np.asarray(phi, dtype=float)
+        if not isinstance(phi, (float, int)):
+            phi = np.asarray(phi, dtype=float)
         m0 = self.effective_mass(phi)
         mp, mm = self.effective_mass(phi + h), self.effective_mass(phi - h)
         m_phi = (mp - mm) / (2 * h)

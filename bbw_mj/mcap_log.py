@@ -24,7 +24,6 @@ Non-finite numbers are written as JSON ``null`` (JSON has no NaN) and read back 
 from __future__ import annotations
 
 import json
-import math
 import platform
 import subprocess
 import sys
@@ -56,9 +55,15 @@ class LogError(BbwError):
     """A file is not a readable bbw-mj MCAP log."""
 
 
-def _clean(x):
-    x = float(x)
-    return x if math.isfinite(x) else None
+def _json_number(x: float) -> str:
+    """``x`` as json.dumps writes a float, non-finite as null (x - x is 0 only if finite)."""
+    return float.__repr__(x) if x - x == 0.0 else "null"
+
+
+def _json_template(keys) -> str:
+    """``'{"time": %s, "k1": %s, ...}'``: the layout json.dumps gives the same keys."""
+    keys = (json.dumps(k).replace("%", "%%") for k in ("time", *keys))
+    return "{" + ", ".join(f"{k}: %s" for k in keys) + "}"
 
 
 def _schema(topic: str, fields, units: dict) -> bytes:
@@ -119,6 +124,9 @@ class McapSink:
             sid = w.register_schema(f"bbw_mj{topic.replace('/', '.')}", "jsonschema",
                                     _schema(topic, fields, self.units))
             self._channels[topic] = (w.register_channel(topic, "json", sid), fields)
+        self._templates = [(cid, _json_template(fields), fields)
+                           for cid, fields in self._channels.values()]
+        self._ctrl_templates = {}
         sid = w.register_schema("bbw_mj.controller", "jsonschema", json.dumps(
             {"title": "bbw_mj.controller", "type": "object",
              "description": "controller internals, SI units; fields depend on the controller",
@@ -146,17 +154,19 @@ class McapSink:
         t = values["time"]
         ns = int(round(t * 1e9))
         add = self._writer.add_message
-        dumps = json.dumps
-        for cid, fields in self._channels.values():
-            msg = {"time": t}
-            for f in fields:
-                v = values[f]
-                msg[f] = v if v == v and v not in (math.inf, -math.inf) else None
-            add(cid, ns, dumps(msg).encode(), ns)
-        msg = {"time": t}
-        for k, v in terms.items():
-            msg[k] = _clean(v)
-        add(self._ctrl_channel, ns, dumps(msg).encode(), ns)
+        num = _json_number
+        tt = num(t)
+        # Messages are formatted from per-topic templates: the bytes json.dumps
+        # would write (tests/test_mcap_log.py), at a fraction of its cost.
+        for cid, template, fields in self._templates:
+            msg = template % (tt, *[num(values[f]) for f in fields])
+            add(cid, ns, msg.encode(), ns)
+        keys = tuple(terms)
+        template = self._ctrl_templates.get(keys)
+        if template is None:
+            template = self._ctrl_templates[keys] = _json_template(keys)
+        msg = template % (tt, *[num(float(v)) for v in terms.values()])
+        add(self._ctrl_channel, ns, msg.encode(), ns)
         self._last_time = t
 
     def warning(self, t: float, text: str) -> None:

@@ -6,6 +6,7 @@ A scenario is a force history F_p(t) in N over [0, duration] s.  Built-ins
 
 from __future__ import annotations
 
+import bisect
 import csv
 import math
 from dataclasses import dataclass
@@ -50,8 +51,26 @@ class Scenario:
         return np.where(t >= ts[-1], fs[-1], out)
 
     def force_at(self, t: float) -> float:
-        """Scalar F_p(t), N (fast path for the loop)."""
-        return float(self.force(t))
+        """Scalar F_p(t), N: :meth:`force` in plain floats (the loop calls it twice a period)."""
+        t = float(t)
+        if self.kind == "sine":
+            mean, amp, freq, start = self.sine
+            if t < start:
+                return 0.0
+            ramp = min(max((t - start) / max(1e-9, 1.0 / freq), 0.0), 1.0)
+            shaped = 0.5 - 0.5 * math.cos(math.pi * ramp)
+            return shaped * mean + shaped * amp * math.sin(2 * math.pi * freq * (t - start))
+        ts, fs = self.times, self.forces
+        if t <= ts[0]:
+            return float(fs[0])
+        if t >= ts[-1]:
+            return float(fs[-1])
+        i = bisect.bisect_right(ts, t) - 1           # ts[i] <= t < ts[i + 1]
+        t0, t1, f0, f1 = ts[i], ts[i + 1], fs[i], fs[i + 1]
+        x = (t - t0) / (t1 - t0)
+        if self.kind == "trace":
+            return float(f0 + x * (f1 - f0))
+        return float(f0 + (f1 - f0) * (0.5 - 0.5 * math.cos(math.pi * x)))
 
     def to_table(self) -> dict:
         """The scenario as a TOML-ready table (attached to logs)."""

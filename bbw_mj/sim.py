@@ -270,24 +270,27 @@ def _state(data, plant: HydraulicCylinder) -> dict[str, float]:
 
 def _check_state(data, plant: HydraulicCylinder, testbed: Testbed, t: float) -> None:
     """Raise SimulationDiverged on a non-finite or non-physical state, or a MuJoCo reset."""
+    warning = data.warning
     for w in _FATAL_WARNINGS:
-        if data.warning[w].number:
+        if warning[w].number:
             raise SimulationDiverged(t, f"MuJoCo {mujoco.mjtWarning(w).name} (it reset the "
                                      f"state)", _state(data, plant))
     a = plant.act_adr
-    p1, p2 = data.act[a], data.act[a + 1]
-    s, v = data.qpos[plant.qpos_adr], data.qvel[plant.dof_adr]
-    finite = (math.isfinite(p1) and math.isfinite(p2) and math.isfinite(s) and math.isfinite(v)
-              and np.isfinite(data.qpos).all() and np.isfinite(data.qvel).all())
+    act, qpos, qvel = data.act, data.qpos, data.qvel
+    p1, p2 = act[a], act[a + 1]
+    s, v = qpos[plant.qpos_adr], qvel[plant.dof_adr]
+    # A sum is finite only if every term is (an overflow to inf is a divergence too).
+    finite = math.isfinite(p1 + p2 + s + v + qpos.sum() + qvel.sum())
     p_max = 10.0 * max(testbed.fluid.p_supply, 1e6)
-    what = None
+    if finite and p1 <= p_max and p2 <= p_max and -1e-3 <= s <= testbed.cylinder.stroke + 1e-3 \
+            and abs(v) <= 100.0:
+        return
     if not finite:
         what = "non-finite state"
     elif p1 > p_max or p2 > p_max:
         what = f"chamber pressure above {p_max / 1e5:g} bar"
     elif not -1e-3 <= s <= testbed.cylinder.stroke + 1e-3:
         what = "piston more than 1 mm beyond its end stops"
-    elif abs(v) > 100.0:
+    else:
         what = "piston speed above 100 m/s"
-    if what:
-        raise SimulationDiverged(t, what, _state(data, plant))
+    raise SimulationDiverged(t, what, _state(data, plant))

@@ -155,10 +155,17 @@ class FeedbackLinearizingController:
         self._tau_total = ((0.5 * self.period if self.config.hold_compensation else 0.0)
                            + (self.config.valve_lag if self.config.valve_lag_compensation else 0.0))
         self._s_hat = self._v_hat = self._a_hat = self._d_hat = self._a_model = 0.0
+        self._mass_phi, self._mass_terms = math.nan, (math.nan,) * 3
 
     # -- model pieces ---------------------------------------------------------
     def mass_terms(self, phi: float) -> tuple[float, float, float]:
-        """(m, dm/ds_k, d²m/ds_k²) of the controller's model."""
+        """(m, dm/ds_k, d²m/ds_k²) of the controller's model (the last φ's are kept)."""
+        if phi == self._mass_phi:
+            return self._mass_terms
+        self._mass_phi, self._mass_terms = phi, self._mass_terms_at(phi)
+        return self._mass_terms
+
+    def _mass_terms_at(self, phi: float) -> tuple[float, float, float]:
         kin = self.kin
         if self._paper_mass:
             h = 1e-5

@@ -128,3 +128,17 @@ def test_mujoco_matches_analytic_random_geometries():
     assert worst[0] < 10e-6, worst
     assert worst[1] < 0.005, worst
     assert worst[2] < 0.01, worst
+
+
+def test_scalar_fast_path_equals_the_vector_form(reference_testbed):
+    """A float φ takes the math-module path (the loop's); it agrees with numpy's to roundoff."""
+    kin = LeverKinematics.from_testbed(reference_testbed)
+    phi = np.linspace(0, reference_testbed.geometry.phi_max, 101)
+    for name in ("piston_position", "jacobian_derivatives", "effective_mass",
+                 "cylinder_swing_rate"):
+        f = getattr(kin, name)
+        scalar = np.array([f(float(x)) for x in phi]).T
+        np.testing.assert_allclose(scalar, np.array(f(phi)), rtol=1e-14, atol=0, err_msg=name)
+    s = np.array([kin.piston_derivatives(float(x), 0.3, 2.0, -5.0) for x in phi]).T
+    np.testing.assert_allclose(s, np.array(kin.piston_derivatives(phi, 0.3, 2.0, -5.0)),
+                               rtol=1e-14)

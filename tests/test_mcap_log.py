@@ -196,3 +196,18 @@ def test_same_inputs_same_seed_bit_identical_messages(reference_testbed, tmp_pat
     a = raw(execute(spec, tmp_path / "a", plots=False).log)
     b = raw(execute(spec, tmp_path / "b", plots=False).log)
     assert a == b and len(a[0]) > 1000
+
+
+def test_message_templates_write_what_json_dumps_writes():
+    """The sink formats messages from templates; the bytes equal json.dumps's, null for NaN/inf."""
+    from bbw_mj.mcap_log import _json_number, _json_template
+    rng = np.random.default_rng(3)
+    keys = ("a", "b%c", "é", "x y", 'q"')
+    special = [np.nan, np.inf, -np.inf, -0.0, 0.0, 5e-324, 1.7976931348623157e308, 1.0, -2.5]
+    for _ in range(500):
+        vals = [float(rng.choice(special)) if rng.random() < 0.3 else
+                float(rng.uniform(-1, 1) * 10.0 ** rng.integers(-300, 300)) for _ in keys]
+        t = float(rng.random())
+        ref = json.dumps({"time": t, **{k: (v if np.isfinite(v) else None)
+                                        for k, v in zip(keys, vals)}})
+        assert _json_template(keys) % (_json_number(t), *map(_json_number, vals)) == ref

@@ -87,3 +87,13 @@ def test_toml_scenario_round_trip(tmp_path):
 def test_unknown_name():
     with pytest.raises(ParameterError, match="unknown scenario.*fast-apply"):
         load_scenario("fast-aply")
+
+
+def test_scalar_fast_path_equals_the_vector_form():
+    """force_at (plain floats, used by the loop) is force() at every time, breakpoints too."""
+    from bbw_mj.scenarios import Scenario
+    trace = Scenario("trace", 1.0, "trace", (0.0, 0.1, 0.5, 1.0), (0.0, 100.0, -20.0, 5.0))
+    for sc in [*BUILTIN.values(), trace]:
+        t = np.concatenate([np.linspace(-0.1, sc.duration + 0.1, 4001), sc.times])
+        fast = np.array([sc.force_at(x) for x in t])
+        np.testing.assert_allclose(fast, sc.force(t), rtol=0, atol=1e-12, err_msg=sc.name)
