@@ -622,7 +622,10 @@ def evaluate_case(task: CaseTask) -> dict:
                                 seed=task.seed)
             if task.log_dir is not None:
                 from .run import execute
-                out = execute(spec, task.log_dir, plots=False)
+                # The log names the case, not the worker's command line: a case's
+                # log is the same file whichever executor ran it.
+                out = execute(spec, task.log_dir, plots=False,
+                              argv=["bbw-mj", "sweep", "case", task.case_hash])
                 metrics, log = out.metrics, str(out.log)
             else:
                 from .sim import simulate

@@ -282,6 +282,39 @@ def test_dask_local_cluster_gives_the_identical_table(serial_sweep, grid_file, t
     assert (tmp_path / "results.csv").read_bytes() == serial_csv
 
 
+def _log_contents(path: Path):
+    """Every message, attachment and metadata record of a log except attachment create_time
+    (the run's own wall clock)."""
+    from mcap.reader import make_reader
+    with open(path, "rb") as fh:
+        r = make_reader(fh)
+        msgs = [(c.topic, m.log_time, m.publish_time, m.data) for _, c, m in r.iter_messages()]
+        atts = [(a.name, a.media_type, a.log_time, a.data) for a in r.iter_attachments()]
+        meta = [(m.name, m.metadata) for m in r.iter_metadata()]
+    return msgs, atts, meta
+
+
+def test_case_logs_are_identical_across_executors(tmp_path):
+    """Same case, in this process or in a worker process: the same log, bit for bit
+    (realistic setting: sensor noise from the case's seed)."""
+    definition = _write(tmp_path, "two.toml", GRID_3X3.replace("points = 3", "points = 1", 1)
+                        .replace("duration = 0.15", 'duration = 0.03\nsetting = "realistic"')
+                        .replace("high = 0.5\npoints = 3", "high = 0.5\npoints = 2"))
+    d = load_sweep(definition)
+    assert len(d.cases()) == 2 and d.setting == "realistic"
+    contents = []
+    for name, ex in (("serial", InProcessExecutor()), ("pool", make_executor(2))):
+        with ex:
+            run_sweep(d, tmp_path / name, ex, logs=True, plots=False)
+        logs = sorted((tmp_path / name / "logs").glob("*/run.mcap"))
+        assert len(logs) == 2
+        contents.append([(p.parent.name, _log_contents(p)) for p in logs])
+    assert contents[0] == contents[1]
+    (_, (msgs, _, meta)), (_, (msgs_b, _, _)) = contents[0]
+    assert len(msgs) > 2000 and msgs != msgs_b          # two different cases, full logs
+    assert dict(meta)["run"]["command_line"].startswith("bbw-mj sweep case ")
+
+
 def test_killed_sweep_resumes_to_the_same_table(serial_sweep, grid_file, tmp_path):
     """SIGKILL the whole process group of a running sweep, start it again, compare."""
     _, serial_csv = serial_sweep
