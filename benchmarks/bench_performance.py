@@ -139,6 +139,34 @@ def long_run(minutes=10.0):
               f"{err * 1e3:8.4f} mm")
 
 
+def scipy_comparison(tb, duration):
+    """MuJoCo loop against the solve_ivp loop at matched accuracy.
+
+    Identical physics for both: no dry friction (MuJoCo's sticks, solve_ivp's
+    cannot).  Accuracy of each: the largest piston-position difference to the
+    solve_ivp loop at rtol 1e-10 over the run.  "Matched" is the loosest
+    solve_ivp tolerance whose error is at most MuJoCo's.
+    """
+    from scipy_baseline import run_scipy
+    tb0 = tb.replace(**{"friction.coulomb": 0.0})
+    _, wall_m, r0 = per_step_loop(tb0, duration, log=False)
+    ref = run_scipy(duration, rtol=1e-10, atol_scale=1e-12, testbed=tb0)
+    mj_err = np.abs(r0["piston_position"] - ref[1]).max()
+    print(f"  MuJoCo loop (no dry friction): {wall_m:6.2f} s wall, error {mj_err * 1e6:6.2f} µm"
+          f" (against solve_ivp at rtol 1e-10)")
+    matched = None
+    for rtol in (1e-4, 1e-5, 1e-6, 1e-7, 1e-8):
+        ts, ss, es, wall_s = run_scipy(duration, rtol=rtol, testbed=tb0)
+        err = np.abs(ss - ref[1]).max()
+        if err <= mj_err and matched is None:
+            matched = (rtol, wall_s)
+        print(f"  solve_ivp loop, rtol {rtol:g}: {wall_s:6.2f} s wall, error {err * 1e6:8.3f} µm"
+              f" → MuJoCo {wall_s / wall_m:5.2f}x faster")
+    if matched:
+        print(f"  at matched accuracy (rtol {matched[0]:g}): MuJoCo {matched[1] / wall_m:5.2f}x "
+              f"faster than solve_ivp (target >= 10)")
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--duration", type=float, default=0.3, help="simulated s of fast-apply")
@@ -162,24 +190,21 @@ def main():
     print(f"  (d) closed loop + MCAP log      {d:8.2f} µs/step   (d)/(a) = {d / a:5.2f}")
     rtf = args.duration / wall_d
     print(f"  real-time factor of (d)         {rtf:8.3f}  (sim s per wall s; target >= 5)")
+    # Where the time goes, per control period (the layers' differences).
+    n_sub = rc.timing.substeps
+    parts = [("MuJoCo's own step (mechanics, loop closure, friction)", a),
+             ("hydraulic callbacks (pressures, valve)", b - a),
+             ("loop in Python: sensors, reference, controller, metrics", c - b),
+             ("MCAP logging (8 JSON messages per sample)", d - c)]
+    print(f"  where the time goes, per {rc.timing.control_period * 1e6:g} µs control period "
+          f"({n_sub} physics steps):")
+    for label, us in parts:
+        print(f"    {label:<58} {us * n_sub:7.1f} µs  {us / d * 100:5.1f} %")
+    print(f"    real time needs <= {rc.timing.control_period * 1e6:g} µs; 5× real time "
+          f"<= {rc.timing.control_period * 1e6 / 5:g} µs (MuJoCo's step alone: "
+          f"{a * n_sub:.0f} µs)")
     if not args.no_scipy:
-        # Identical physics for both: no dry friction (MuJoCo's sticks, solve_ivp's cannot).
-        from scipy_baseline import run_scipy
-        tb0 = tb.replace(**{"friction.coulomb": 0.0})
-        _, wall_m, r0 = per_step_loop(tb0, args.duration, log=False)
-        r0_half = simulate(tb0, load_feel_profile("conventional"), BUILTIN["fast-apply"],
-                           FeedbackLinearizingController(tb0, 1e-4), duration=args.duration,
-                           physics_step=r0.timing.physics_step / 2)
-        mj_acc = np.abs(r0["piston_position"] - r0_half["piston_position"]).max()
-        ref = run_scipy(args.duration, rtol=1e-10, atol_scale=1e-12, testbed=tb0)
-        for rtol in (1e-6, 1e-7, 1e-8):
-            ts, ss, es, wall_s = run_scipy(args.duration, rtol=rtol, testbed=tb0)
-            acc = np.abs(ss - ref[1]).max()
-            print(f"  solve_ivp loop, rtol {rtol:g}: {wall_s:7.2f} s wall, own error {acc * 1e6:6.2f} µm"
-                  f" | MuJoCo {wall_m:.2f} s, halving change {mj_acc * 1e6:.2f} µm"
-                  f" → MuJoCo {wall_s / wall_m:5.2f}x faster (target >= 10)")
-        print(f"    the two models agree within {np.abs(ref[1] - r0['piston_position']).max() * 1e6:.2f} µm"
-              f" on s_k (no dry friction)")
+        scipy_comparison(tb, args.duration)
     if args.long:
         long_run()
     if args.memory:
