@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from time import perf_counter
 from typing import Protocol, Sequence
 
 import mujoco
@@ -180,6 +181,7 @@ def simulate(testbed: Testbed, profile, scenario: Scenario, controller, *,
     status, message = "ok", ""
     k = 0
     half_period = 0.5 * control_period
+    wall_physics, wall_start = 0.0, perf_counter()
     try:
         with hydraulics_installed(plant, data=data):
             mujoco.mj_resetDataKeyframe(model, data, idx.rest_key)
@@ -231,7 +233,9 @@ def simulate(testbed: Testbed, profile, scenario: Scenario, controller, *,
                 xfrc[pad_body, 0] = f * m[0]
                 xfrc[pad_body, 1] = f * m[3]
                 xfrc[pad_body, 2] = f * m[6]
+                w0 = perf_counter()
                 mujoco.mj_step(model, data, nstep=n_sub)
+                wall_physics += perf_counter() - w0
                 _check_state(data, plant, testbed, t + control_period)
     except SimulationDiverged as err:
         status, message = "diverged", str(err)
@@ -248,6 +252,9 @@ def simulate(testbed: Testbed, profile, scenario: Scenario, controller, *,
     warnings = {mujoco.mjtWarning(i).name: int(w.number)
                 for i, w in enumerate(data.warning) if w.number}
     info["status"] = status
+    # Wall-clock profile of the run (not logged: logs hold only simulation results).
+    info["wall_s"] = perf_counter() - wall_start
+    info["wall_physics_s"] = wall_physics      #: inside mj_step (MuJoCo + hydraulics)
     if not record:
         ch, terms = {}, {}
     return SimResult(ch, terms, timing, warnings, plant.cavitation_steps, info,

@@ -1,6 +1,6 @@
 """Performance harness: µs per physics step of each layer, against a scipy solve_ivp loop.
 
-Run: ``python benchmarks/bench_performance.py [--duration 0.3] [--memory]``.
+Run: ``python benchmarks/bench_performance.py [--duration 0.3] [--repeat 3] [--memory] [--long]``.
 Prints, side by side in one process, on the reference fast-apply run at the
 default settings (1.25 µs physics step, 10 kHz control):
 
@@ -171,6 +171,7 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--duration", type=float, default=0.3, help="simulated s of fast-apply")
     ap.add_argument("--memory", action="store_true", help="also the 10 s / 100 s memory runs")
+    ap.add_argument("--repeat", type=int, default=3, help="rounds; the best of each layer counts")
     ap.add_argument("--no-scipy", action="store_true")
     ap.add_argument("--long", action="store_true", help="also the 10 min simulated run")
     args = ap.parse_args()
@@ -178,10 +179,19 @@ def main():
     print(f"machine: {platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}, "
           f"mujoco {mujoco.__version__}")
     n = 40000
-    a = per_step_bare(tb, n)
-    b = per_step_hydraulics(tb, n)
-    c, wall_c, rc = per_step_loop(tb, args.duration, log=False)
-    d, wall_d, _ = per_step_loop(tb, args.duration, log=True)
+    # Best of --repeat interleaved rounds: the least disturbed run of each layer
+    # (as timeit), so that a neighbour's burst on a shared machine does not land
+    # in one layer only.
+    rounds = []
+    for _ in range(args.repeat):
+        rounds.append((per_step_bare(tb, n), per_step_hydraulics(tb, n),
+                       per_step_loop(tb, args.duration, log=False),
+                       per_step_loop(tb, args.duration, log=True)))
+    a = min(r[0] for r in rounds)
+    b = min(r[1] for r in rounds)
+    c, wall_c, rc = min((r[2] for r in rounds), key=lambda x: x[0])
+    d, wall_d, _ = min((r[3] for r in rounds), key=lambda x: x[0])
+    print(f"best of {args.repeat} interleaved rounds")
     print(f"fast-apply, first {args.duration:g} s, physics step {rc.timing.physics_step * 1e6:g} µs, "
           f"control {1 / rc.timing.control_period:g} Hz")
     print(f"  (a) bare MuJoCo step            {a:8.2f} µs/step")
@@ -190,19 +200,24 @@ def main():
     print(f"  (d) closed loop + MCAP log      {d:8.2f} µs/step   (d)/(a) = {d / a:5.2f}")
     rtf = args.duration / wall_d
     print(f"  real-time factor of (d)         {rtf:8.3f}  (sim s per wall s; target >= 5)")
-    # Where the time goes, per control period (the layers' differences).
+    # Where the time goes, per control period: the loop times its own mj_step calls.
     n_sub = rc.timing.substeps
-    parts = [("MuJoCo's own step (mechanics, loop closure, friction)", a),
-             ("hydraulic callbacks (pressures, valve)", b - a),
-             ("loop in Python: sensors, reference, controller, metrics", c - b),
-             ("MCAP logging (8 JSON messages per sample)", d - c)]
+    n_periods = rc.info["samples"] - 1
+    physics = rc.info["wall_physics_s"] / n_periods * 1e6            # µs per period
+    python = wall_c / n_periods * 1e6 - physics
+    logging = (d - c) * n_sub
+    total = d * n_sub
+    parts = [("MuJoCo's step, bare (mechanics, loop closure, friction)", a * n_sub),
+             ("hydraulic callbacks and the closed loop's extra constraints", physics - a * n_sub),
+             ("loop in Python: sensors, reference, controller, metrics", python),
+             ("MCAP logging (8 JSON messages per sample)", logging)]
     print(f"  where the time goes, per {rc.timing.control_period * 1e6:g} µs control period "
-          f"({n_sub} physics steps):")
+          f"({n_sub} physics steps) of (d):")
     for label, us in parts:
-        print(f"    {label:<58} {us * n_sub:7.1f} µs  {us / d * 100:5.1f} %")
-    print(f"    real time needs <= {rc.timing.control_period * 1e6:g} µs; 5× real time "
-          f"<= {rc.timing.control_period * 1e6 / 5:g} µs (MuJoCo's step alone: "
-          f"{a * n_sub:.0f} µs)")
+        print(f"    {label:<60} {us:7.1f} µs  {us / total * 100:5.1f} %")
+    print(f"    real time needs <= {rc.timing.control_period * 1e6:g} µs, 5× real time "
+          f"<= {rc.timing.control_period * 1e6 / 5:g} µs; MuJoCo's bare step alone takes "
+          f"{a * n_sub:.0f} µs")
     if not args.no_scipy:
         scipy_comparison(tb, args.duration)
     if args.long:
