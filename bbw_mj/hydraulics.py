@@ -187,15 +187,17 @@ def land_flows(fwd, back, p1, p2, k, p_cr, p_supply, p_tank):
 
 
 def implicit_chamber_pressure(p, dt, gain, k, p_cr, open_in, open_out, p_supply, p_tank,
-                              leak, extra, p_floor, tol=1e-6, max_iter=40):
-    """One implicit-Euler step p' = p + dt·gain·q(p') of a chamber pressure, Pa.
+                              leak, extra, p_floor, tol=1e-6, max_iter=40, theta=1.0):
+    """One θ-method step p' = p + dt·gain·((1−θ)·q(p) + θ·q(p')) of a chamber pressure, Pa.
 
-    q is :func:`chamber_inflow`, strictly decreasing in p, and gain = E/V
-    (Pa/m³), so h(p') = p' − p − dt·gain·q(p') is strictly increasing: the root
-    is unique and bracketed by p and the explicit estimate p + dt·gain·q(p).
-    Safeguarded Newton; p' is floored at p_floor (cavitation).  Unconditionally
-    stable: the oil column's stiff orifice time constant (a few µs when a
-    chamber nears supply or tank pressure) never limits the step.
+    θ = 1 is implicit Euler, θ = ½ the trapezoidal rule (second order).  q is
+    :func:`chamber_inflow`, strictly decreasing in p, and gain = E/V (Pa/m³);
+    with p_s = p + (1−θ)·dt·gain·q(p), h(p') = p' − p_s − θ·dt·gain·q(p') is
+    strictly increasing: the root is unique and bracketed by p_s and the
+    explicit estimate p_s + θ·dt·gain·q(p_s).  Safeguarded Newton; p' is floored
+    at p_floor (cavitation).  A-stable for θ ≥ ½ (L-stable for θ = 1): the
+    oil column's stiff orifice time constant (a few µs when a chamber nears
+    supply or tank pressure) never limits the step.
 
     This runs twice per physics step, so :func:`chamber_inflow` and
     :func:`chamber_inflow_slope` are inlined here (scalar floats only);
@@ -222,6 +224,10 @@ def implicit_chamber_pressure(p, dt, gain, k, p_cr, open_in, open_out, p_supply,
             dq -= kout * (0.5 * y * y + pc2) / (r * r4)
         return q, dq
 
+    if theta != 1.0:
+        q_p, _ = q_dq(p)
+        p = p + (1.0 - theta) * c * q_p
+        c = theta * c
     q0, dq0 = q_dq(p)
     explicit = p + c * q0
     lo, hi = (p, explicit) if explicit >= p else (explicit, p)

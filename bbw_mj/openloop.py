@@ -39,6 +39,13 @@ class OpenLoopResult:
                 "p1": float(self.p1[i]), "p2": float(self.p2[i])}
 
 
+#: Default physics step of open-loop runs, s.  Finer than the models' own
+#: (closed-loop) step: with the valve closed the oil column rings almost undamped
+#: and the scheme's phase error accumulates; 2.5 µs keeps the step-halving change
+#: of the pressures below 0.1 bar on the rig's valve-step case (docs/numerics.md).
+OPEN_LOOP_STEP = 2.5e-6
+
+
 def run_open_loop(testbed: Testbed, duration: float, valve: Callable[[float], float],
                   pad_force: Callable[[float], float] | None = None, *,
                   bench: bool = False, timestep: float | None = None,
@@ -49,7 +56,10 @@ def run_open_loop(testbed: Testbed, duration: float, valve: Callable[[float], fl
     ``init(model, data, plant)`` may change the state after the reset to rest.
     Samples are taken after every ``record_every``-th step (and at t = 0).
     Inputs are evaluated at each step's midpoint (zero-order hold over the step).
+    ``timestep`` defaults to :data:`OPEN_LOOP_STEP`.
     """
+    if timestep is None:
+        timestep = OPEN_LOOP_STEP
     if bench:
         spec = build_bench_spec(testbed, timestep=timestep, **(bench_kwargs or {}))
     else:

@@ -33,6 +33,11 @@ from .hydraulics import bulk_modulus, implicit_chamber_pressure, land_flows, spo
 from .params import Testbed
 
 
+#: θ of the chamber pressure step (:func:`bbw_mj.hydraulics.implicit_chamber_pressure`):
+#: ½, the trapezoidal rule (docs/numerics.md).
+THETA = 0.5
+
+
 class PlantConfigError(BbwError):
     """The compiled model cannot host the hydraulic plant as configured."""
 
@@ -91,13 +96,14 @@ class HydraulicCylinder:
         self.leak = fr.leakage
         self.fluid = f
         self.constant_modulus = f.air_fraction == 0.0
+        self.theta = THETA
 
     # -- MuJoCo callbacks ---------------------------------------------------
     def _bind(self, d) -> None:
         """Cache views of the MjData arrays the callback touches (they stay valid)."""
         self._data = d
         self._act, self._act_dot = d.act, d.act_dot
-        self._qpos, self._qvel, self._ctrl = d.qpos, d.qvel, d.ctrl
+        self._qpos, self._qvel, self._qacc, self._ctrl = d.qpos, d.qvel, d.qacc, d.ctrl
 
     def act_dyn(self, m, d, i) -> float:
         """Advance p1, p2 (and the spool) by one step; write act_dot."""
@@ -109,8 +115,13 @@ class HydraulicCylinder:
         act_dot = self._act_dot
         p1 = act.item(a)
         p2 = act.item(a + 1)
-        s = self._qpos.item(self.qpos_adr)
-        vel = self._qvel.item(self.dof_adr)
+        # Staggered (leapfrog) coupling: this step's force comes from the pressures
+        # at its start (act_bias), and the pressures advance with the motion at
+        # mid-step: the velocity MuJoCo is about to reach, predicted with the last
+        # step's acceleration (MuJoCo's velocities live at half steps), and the
+        # position half a step on.  Second order with the trapezoidal pressure step.
+        vel = self._qvel.item(self.dof_adr) + dt * self._qacc.item(self.dof_adr)
+        s = self._qpos.item(self.qpos_adr) + 0.5 * dt * vel
         u = self._ctrl.item(self.actuator_id)
         u = 1.0 if u > 1.0 else (-1.0 if u < -1.0 else u)
         if self.act_num == 4:
@@ -137,17 +148,20 @@ class HydraulicCylinder:
         k, pc, ps, pt, leak, floor = (self.k, self.p_cr, self.p_supply, self.p_tank,
                                       self.leak, self.p_floor)
         p1n = implicit_chamber_pressure(p1, dt, e1 / v1, k, pc, fwd, back, ps, pt, leak,
-                                        leak * p2 - A1 * vel, floor)
+                                        leak * p2 - A1 * vel, floor, 1e-6, 40, self.theta)
         p2n = implicit_chamber_pressure(p2, dt, e2 / v2, k, pc, back, fwd, ps, pt, leak,
-                                        leak * p1 + A2 * vel, floor)
+                                        leak * p1 + A2 * vel, floor, 1e-6, 40, self.theta)
         if p1n <= floor or p2n <= floor:
             self._cavitation_steps += 1
         act_dot[a] = (p1n - p1) / dt
         act_dot[a + 1] = (p2n - p2) / dt
-        self._q1, self._q2 = land_flows(fwd, back, p1n, p2n, k, pc, ps, pt)
-        self._q_leak = leak * (p1n - p2)
+        # The step's flows as the trapezoidal rule counts them (volume balance).
+        q1a, q2a = land_flows(fwd, back, p1, p2, k, pc, ps, pt)
+        q1b, q2b = land_flows(fwd, back, p1n, p2n, k, pc, ps, pt)
+        self._q1, self._q2 = 0.5 * (q1a + q1b), 0.5 * (q2a + q2b)
+        self._q_leak = leak * 0.5 * (p1 + p1n - p2 - p2n)
         self._valve_opening = x_open
-        self._force = p1n * A1 - p2n * A2
+        self._force = p1 * A1 - p2 * A2
         return 0.0
 
     def act_bias(self, m, d, i) -> float:

@@ -7,7 +7,7 @@
 -->
 <mujoco model="bbw_cylinder_bench">
   <compiler angle="radian" inertiafromgeom="false" autolimits="true"/>
-  <option timestep="1.25e-6" integrator="Euler" gravity="0 0 0">
+  <option timestep="1e-5" integrator="Euler" gravity="0 0 0">
     <flag contact="disable"/>
   </option>
 

@@ -18,7 +18,7 @@
 
   <!-- Euler with the hydraulics' own semi-implicit pressure update; the step
        comes from the convergence study in docs/numerics.md. -->
-  <option timestep="1.25e-6" integrator="Euler" gravity="0 0 0" cone="elliptic">
+  <option timestep="1e-5" integrator="Euler" gravity="0 0 0" cone="elliptic">
     <flag contact="disable"/>
   </option>
 

@@ -163,13 +163,31 @@ def test_without_valve_compensation_realistic_is_poor(reference_testbed, profile
 
 
 def test_halving_the_physics_step(reference_testbed, profile):
-    """Peak tracking error (fast push, first 0.3 s) within 5 % when dt is halved."""
+    """The default step is converged for the closed loop (fast push, first 0.3 s): halving it
+    moves the peak tracking error < 5 %, the piston < 1 µm and the pressures < 0.1 bar."""
     from bbw_mj.model import build_model
     dt0 = build_model(reference_testbed).opt.timestep
-    peaks = []
-    for dt in (dt0, dt0 / 2):
-        r = simulate(reference_testbed, profile, BUILTIN["fast-apply"],
+    runs = [simulate(reference_testbed, profile, BUILTIN["fast-apply"],
                      FeedbackLinearizingController(reference_testbed, T), duration=0.3,
-                     physics_step=dt)
-        peaks.append(np.abs(r["tracking_error"]).max())
+                     physics_step=dt) for dt in (dt0, dt0 / 2)]
+    peaks = [np.abs(r["tracking_error"]).max() for r in runs]
     assert peaks[1] == pytest.approx(peaks[0], rel=0.05), peaks
+    a, b = runs
+    assert np.abs(a["piston_position"] - b["piston_position"]).max() < 1e-6
+    assert max(np.abs(a["p1"] - b["p1"]).max(), np.abs(a["p2"] - b["p2"]).max()) < 0.1e5
+
+
+def test_closed_loop_matches_an_independent_ode_solution(reference_testbed, profile):
+    """Without dry friction (which solve_ivp cannot stick), the MuJoCo loop at the default
+    step follows the one-DOF solve_ivp loop of benchmarks/scipy_baseline.py (same
+    equations, controller and reference, rtol 1e-10) within 2 µm on the piston."""
+    import sys
+    from pathlib import Path
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    from scipy_baseline import run_scipy
+    tb = reference_testbed.replace(**{"friction.coulomb": 0.0})
+    r = simulate(tb, profile, BUILTIN["fast-apply"], FeedbackLinearizingController(tb, T),
+                 duration=0.1)
+    _, s_ref, _, _ = run_scipy(0.1, rtol=1e-10, atol_scale=1e-12, period=T, testbed=tb)
+    assert r["piston_position"][-1] < r["piston_position"][0] - 2e-3     # it moved 3 mm
+    assert np.abs(r["piston_position"] - s_ref).max() < 2e-6

@@ -152,15 +152,34 @@ def test_valve_slams_on_the_rig(reference_testbed):
 
 
 def test_step_halving_open_loop(reference_testbed):
-    """Default step vs half of it: piston within 1 µm, pressures within 0.1 bar."""
+    """Open-loop default step vs half of it: piston within 1 µm, pressures within 0.1 bar."""
+    from bbw_mj.openloop import OPEN_LOOP_STEP
     tb = reference_testbed
-    dt = build_model(tb).opt.timestep
+    dt = OPEN_LOOP_STEP
     valve = lambda t: 0.2 if t < 0.02 else 0.0
     a = run_open_loop(tb, 0.1, valve, lambda t: 100.0, timestep=dt, record_every=40)
     b = run_open_loop(tb, 0.1, valve, lambda t: 100.0, timestep=dt / 2, record_every=80)
     np.testing.assert_allclose(a.time, b.time, atol=1e-12)
     assert np.abs(a.s_k - b.s_k).max() < 1e-6
     assert max(np.abs(a.p1 - b.p1).max(), np.abs(a.p2 - b.p2).max()) < 0.1e5
+
+
+def test_oil_column_converges_at_second_order(reference_testbed):
+    """Staggered coupling + trapezoidal pressures: on the frictionless bench with the valve
+    closed (no velocity-dependent forces but the seal's), halving the step divides the
+    change by about four (the first-order splitting it replaced halved it)."""
+    tb = frictionless(reference_testbed)
+
+    def kick(model, data, plant):
+        data.qvel[plant.dof_adr] = 1e-3
+
+    kw = {"load_mass": LOAD_MASS, "s_k0": tb.geometry.s_k0}
+    runs = {dt: run_open_loop(tb, 0.02, lambda t: 0.0, bench=True, init=kick, timestep=dt,
+                              record_every=int(round(1e-4 / dt)), bench_kwargs=kw)
+            for dt in (2e-5, 1e-5, 5e-6)}
+    d1 = np.abs(runs[2e-5].p1 - runs[1e-5].p1).max()
+    d2 = np.abs(runs[1e-5].p1 - runs[5e-6].p1).max()
+    assert d1 / d2 > 3.5, (d1, d2)
 
 
 def test_callbacks_restored_and_two_models(reference_testbed):
@@ -173,7 +192,8 @@ def test_callbacks_restored_and_two_models(reference_testbed):
     # runs the physics pipeline once and the bindings cannot call back then.
     rig = build_model(tb)
     bench = build_bench_spec(tb).compile()
-    solo = run_open_loop(tb, 200 * rig.opt.timestep, lambda t: 0.5, lambda t: 0.0)
+    solo = run_open_loop(tb, 200 * rig.opt.timestep, lambda t: 0.5, lambda t: 0.0,
+                         timestep=rig.opt.timestep)
     mujoco.set_mjcb_act_dyn(sentinel_dyn)
     try:
         a, b = HydraulicCylinder(rig, tb), HydraulicCylinder(bench, tb)
