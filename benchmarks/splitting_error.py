@@ -1,16 +1,24 @@
-"""Where the physics step's error comes from: the splitting scheme, reproduced outside MuJoCo.
+"""Where the physics step's error comes from, shown on plain-Python copies of the coupling.
 
 Run: ``python benchmarks/splitting_error.py [--duration 0.1]`` (about a minute).
 
 On fast-apply without dry friction, the piston position of the MuJoCo loop is
 compared with the solve_ivp loop at rtol 1e-10 (``scipy_baseline.py``) at three
 physics steps.  Beside it, the same ODE (one DOF in the piston coordinate,
-docs/model.md) is stepped by a plain-Python copy of the plant's scheme:
-implicit-Euler pressures from the start-of-step motion, then MuJoCo's
-semi-implicit Euler for the mechanics (viscous damping implicit).  If the two
-errors agree, the error belongs to the scheme, not to MuJoCo's constraint
-handling.  Variant ``midpoint`` evaluates the pressures with the motion
-predicted to mid-step and drives the piston with the step's mean pressure.
+docs/model.md) is stepped by plain-Python copies of three couplings of the
+pressures to MuJoCo's semi-implicit Euler mechanics (viscous damping implicit):
+
+* ``former``: implicit-Euler pressures from the start-of-step motion, force
+  from the new pressures (the plant until the performance issue): first order,
+  ≈3 µm per µs of step;
+* ``midpoint``: the same with the motion predicted to mid-step and the step's
+  mean pressure: half the error, still first order;
+* ``staggered`` (the plant now, ``bbw_mj/plant.py``): force from the step's
+  starting pressures, trapezoidal pressures with the mid-step motion predicted
+  from the last step's acceleration: velocities at half steps, pressures at
+  whole steps, as in leapfrog.
+
+The MuJoCo column shows what the plant reaches inside MuJoCo.
 """
 
 from __future__ import annotations
@@ -39,8 +47,8 @@ from controllers.feedback_linearization import FeedbackLinearizingController  # 
 def run_split(duration: float, dt: float, variant: str, tb, period: float = 1e-4) -> np.ndarray:
     """Closed loop on the 1-DOF ODE with a fixed physics step ``dt`` (s); s_k per sample, m.
 
-    ``variant``: 'euler' (the plant's scheme) or 'midpoint'.  Ideal valve, no
-    leakage, constant bulk modulus (the reference testbed's settings).
+    ``variant``: 'former', 'midpoint' or 'staggered' (module doc).  Ideal valve,
+    no leakage, constant bulk modulus (the reference testbed's settings).
     """
     kin = LeverKinematics.from_testbed(tb)
     cyl, fluid, valve, fric = tb.cylinder, tb.fluid, tb.valve, tb.friction
@@ -81,22 +89,26 @@ def run_split(duration: float, dt: float, variant: str, tb, period: float = 1e-4
         fwd, back = max(u, 0.0), max(-u, 0.0)
         for _ in range(n_sub):
             phi = float(kin.angle_from_piston(s, phi))
-            if variant == "midpoint":
+            theta = 0.5 if variant == "staggered" else 1.0
+            if variant == "former":
+                v_p, s_p = vel, s
+            elif variant == "midpoint":
                 v_p, s_p = vel + 0.5 * dt * a_prev, s + 0.5 * dt * vel
             else:
-                v_p, s_p = vel, s
+                v_p = vel + dt * a_prev
+                s_p = s + 0.5 * dt * v_p
             v1 = cyl.A1 * (cyl.dead_length + s_p)
             v2 = cyl.A2 * (cyl.stroke + cyl.dead_length - s_p)
             p1n = hy.implicit_chamber_pressure(p1, dt, E / v1, valve.flow_coefficient,
                                                valve.p_transition, fwd, back, fluid.p_supply,
-                                               fluid.p_tank, 0.0, -cyl.A1 * v_p, fluid.p_vapour)
+                                               fluid.p_tank, 0.0, -cyl.A1 * v_p, fluid.p_vapour,
+                                               theta=theta)
             p2n = hy.implicit_chamber_pressure(p2, dt, E / v2, valve.flow_coefficient,
                                                valve.p_transition, back, fwd, fluid.p_supply,
-                                               fluid.p_tank, 0.0, cyl.A2 * v_p, fluid.p_vapour)
-            if variant == "midpoint":
-                pf1, pf2 = 0.5 * (p1 + p1n), 0.5 * (p2 + p2n)
-            else:
-                pf1, pf2 = p1n, p2n
+                                               fluid.p_tank, 0.0, cyl.A2 * v_p, fluid.p_vapour,
+                                               theta=theta)
+            pf1, pf2 = {"former": (p1n, p2n), "midpoint": (0.5 * (p1 + p1n), 0.5 * (p2 + p2n)),
+                        "staggered": (p1, p2)}[variant]
             a_f, m, m_s = hydraulic_and_pad_acceleration(pf1, pf2, phi, held)
             # Semi-implicit Euler as MuJoCo's: damping implicit, the rest explicit.
             vel_new = (vel + dt * (a_f - 0.5 * m_s * vel * vel / m)) / (1.0 + dt * fric.viscous / m)
@@ -116,13 +128,14 @@ def main():
     ref = run_scipy(D, rtol=1e-10, atol_scale=1e-12, testbed=tb0)
     print(f"max |s_k − s_k(solve_ivp, rtol 1e-10)| over the first {D:g} s of fast-apply, "
           "no dry friction")
-    print("  step       MuJoCo loop   Python copy of the scheme   midpoint variant")
+    variants = ("former", "midpoint", "staggered")
+    print("  step       MuJoCo loop" + "".join(f"   {v:>12}" for v in variants))
     for dt in (1.25e-6, 5e-6, 20e-6):
         r = simulate(tb0, load_feel_profile("conventional"), BUILTIN["fast-apply"],
                      FeedbackLinearizingController(tb0, 1e-4), duration=D, physics_step=dt)
         errs = [np.abs(r["piston_position"] - ref[1]).max()]
-        errs += [np.abs(run_split(D, dt, v, tb0) - ref[1]).max() for v in ("euler", "midpoint")]
-        print(f"  {dt * 1e6:5.2f} µs  " + "   ".join(f"{e * 1e6:10.3f} µm" for e in errs),
+        errs += [np.abs(run_split(D, dt, v, tb0) - ref[1]).max() for v in variants]
+        print(f"  {dt * 1e6:5.2f} µs  " + "   ".join(f"{e * 1e6:9.4f} µm" for e in errs),
               flush=True)
 
 
