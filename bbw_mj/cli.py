@@ -254,7 +254,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--control-rate", type=float, default=10000.0, metavar="HZ",
                    help="controller rate, Hz (default: %(default)g)")
     p.add_argument("--physics-step", type=float, default=None, metavar="S",
-                   help="physics step, s (default: the model's, 1.25e-6)")
+                   help="physics step, s (default: the model's, 1e-5)")
     p.add_argument("--duration", type=float, default=None, metavar="S",
                    help="simulated time, s (default: the scenario's)")
     p.add_argument("--seed", type=int, default=1, help="sensor-noise seed (default: %(default)s)")

@@ -169,7 +169,7 @@ def register(subparsers) -> None:
     p.add_argument("--duration", type=float, default=None, metavar="S",
                    help="simulated time, s (default: each scenario's)")
     p.add_argument("--physics-step", type=float, default=None, metavar="S",
-                   help="physics step, s (default: the model's, 1.25e-6)")
+                   help="physics step, s (default: the model's, 1e-5)")
     p.add_argument("--control-rate", type=float, default=10000.0, metavar="HZ",
                    help="controller rate, Hz (default: %(default)g)")
     p.add_argument("--seed", type=int, default=1, help="sensor-noise seed (realistic)")

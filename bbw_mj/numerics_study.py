@@ -1,9 +1,10 @@
-"""The numerics study behind the default integrator and physics step (docs/numerics.md).
+"""The numerics study behind the default integrator and physics steps (docs/numerics.md).
 
 Run ``python -m bbw_mj.numerics_study`` to regenerate the tables: for each
 candidate step, the largest change of the piston position and of the chamber
 pressures when the step is halved, on three open-loop cases, and the cost per
-step; then the open-loop rig table at 1, 10, 50 and 100 ms.
+step; the same for the closed loop (fast-apply, feedback linearization, with
+the peak tracking error); then the open-loop rig table at 1, 10, 50 and 100 ms.
 """
 
 from __future__ import annotations
@@ -44,7 +45,9 @@ def cases(testbed):
 
 
 def halving_table(testbed, steps=(2e-5, 1e-5, 5e-6, 2.5e-6, 1.25e-6), sample=1e-4):
+    """Open loop: (case, dt, max Δs_k m, max Δp Pa, cost µs/step) for dt against dt/2."""
     rows = []
+    run_open_loop(testbed, 1e-3, lambda t: 0.1)   # compile the callbacks before timing
     for name, duration, run in cases(testbed):
         results = {}
         for dt in steps:
@@ -57,6 +60,40 @@ def halving_table(testbed, steps=(2e-5, 1e-5, 5e-6, 2.5e-6, 1.25e-6), sample=1e-
             ds = np.abs(ra.s_k - rb.s_k).max()
             dp = max(np.abs(ra.p1 - rb.p1).max(), np.abs(ra.p2 - rb.p2).max())
             rows.append((name, a, ds, dp, ra.cost_us))
+    return rows
+
+
+def closed_loop_table(testbed, steps=(2e-5, 1e-5, 5e-6, 2.5e-6, 1.25e-6),
+                      duration=0.3):
+    """Closed loop (fast-apply, feedback linearization, 10 kHz, ideal sensors).
+
+    Rows (dt, peak |tracking error| m, relative change of that peak on halving,
+    max Δs_k m, max Δp Pa, wall s per simulated s); the last step has no change.
+    """
+    from controllers.feedback_linearization import FeedbackLinearizingController
+
+    from .feel_profile import load_feel_profile
+    from .scenarios import BUILTIN
+    from .sim import simulate
+    runs = {}
+    for dt in steps:
+        t0 = time.perf_counter()
+        r = simulate(testbed, load_feel_profile("conventional"), BUILTIN["fast-apply"],
+                     FeedbackLinearizingController(testbed, 1e-4), duration=duration,
+                     physics_step=dt)
+        runs[dt] = (r, (time.perf_counter() - t0) / duration)
+    rows = []
+    for a, b in zip(steps, (*steps[1:], None)):
+        ra, wall = runs[a]
+        peak = float(np.abs(ra["tracking_error"]).max())
+        if b is None:
+            rows.append((a, peak, None, None, None, wall))
+            continue
+        rb = runs[b][0]
+        peak_b = float(np.abs(rb["tracking_error"]).max())
+        ds = float(np.abs(ra["piston_position"] - rb["piston_position"]).max())
+        dp = float(max(np.abs(ra["p1"] - rb["p1"]).max(), np.abs(ra["p2"] - rb["p2"]).max()))
+        rows.append((a, peak, abs(peak - peak_b) / peak_b, ds, dp, wall))
     return rows
 
 
@@ -99,6 +136,14 @@ def main() -> None:
     print("|---|---|---|---|---|")
     for name, dt, ds, dp, cost in halving_table(tb):
         print(f"| {name} | {dt * 1e6:g} µs | {ds * 1e6:.3f} µm | {dp / 1e5:.4f} bar | {cost:.1f} µs/step |")
+    print("\n## Closed loop: fast-apply, first 0.3 s, feedback linearization, 10 kHz\n")
+    print("| step dt | peak tracking error | change on halving | max Δs_k (dt vs dt/2) "
+          "| max Δp (dt vs dt/2) | wall per simulated s |")
+    print("|---|---|---|---|---|---|")
+    for dt, peak, rel, ds, dp, wall in closed_loop_table(tb):
+        change = ("" if rel is None else f"{rel * 100:.1f} % | {ds * 1e6:.3f} µm | "
+                  f"{dp / 1e5:.4f} bar")
+        print(f"| {dt * 1e6:g} µs | {peak * 1e6:.2f} µm | {change or ' |  | '} | {wall:.2f} s |")
     dt = 2.5e-6
     print(f"\n## Open-loop rig run at dt = {dt * 1e6:g} µs (difference to dt/2 beside each value)\n")
     print("| t | s_k | ṡ_k | p1 | p2 |")

@@ -1,15 +1,16 @@
 """The MuJoCo adapter: chamber pressures as activation states of actuator ``cylinder``.
 
-``mjcb_act_dyn`` advances the pressures (and the spool, if modelled) over one
-physics step with the pure equations of :mod:`bbw_mj.hydraulics` and writes
+The coupling is staggered, as leapfrog (docs/numerics.md): MuJoCo's velocities
+live at half steps, the pressures at whole steps.  ``mjcb_act_bias`` returns the
+force p1·A1 − p2·A2 of the pressures at the start of the step, which MuJoCo's
+velocity update uses; ``mjcb_act_dyn`` advances the pressures (and the spool, if
+modelled) over the step with the pure equations of :mod:`bbw_mj.hydraulics`:
+eq. (6) by the trapezoidal rule, solved implicitly (stiff orifice), driven by
+the motion at mid-step — the velocity MuJoCo is about to reach, predicted with
+the last step's acceleration, and the position half a step on.  It writes
 ``act_dot = (p' − p)/dt``, so MuJoCo's Euler update of the activations lands
-exactly on p'.  ``mjcb_act_bias`` returns the force p1'·A1 − p2'·A2 computed
-from the *new* pressures: the oil column then acts on the velocity update
-symplectically (pressure from the old velocity, velocity from the new
-pressure), which keeps the 400 Hz – 1 kHz hydraulic mode undamped by the
-numerics.  The pressure update itself is implicit (stiff orifice).  Valid for
-the Euler and implicit(fast) integrators, whose activation update is Euler;
-RK4 is refused.
+exactly on p'.  Valid for the Euler and implicit(fast) integrators, whose
+activation update is Euler; RK4 is refused.
 
 MuJoCo callbacks are process-global: :func:`hydraulics_installed` registers
 plants per model and restores the previous callbacks on exit.  Compile models
@@ -165,7 +166,7 @@ class HydraulicCylinder:
         return 0.0
 
     def act_bias(self, m, d, i) -> float:
-        """Force on the piston slide from the new pressures, N."""
+        """Force on the piston slide from the pressures at the start of the step, N."""
         return self._force
 
     def _value(self, index: int, attr: str) -> float:

@@ -2,9 +2,9 @@
 
 Run: ``python benchmarks/bench_sweep.py [--cases 8] [--duration 0.2] [--repeat 2]``.
 
-* closed loop: ``--cases`` cases of fast-apply (``--duration`` s each, the default
-  1.25 µs physics step) on a local pool of 1 and of 2 worker processes; the pools
-  are started and warmed (imports done) before the clock starts, so the figure is
+* closed loop: ``--cases`` cases of fast-apply (``--duration`` s each, the model's
+  default physics step) on a local pool of 1 and of 2 worker processes; the pools
+  are started and warmed (imports and the compiled callbacks done) before the clock starts, so the figure is
   the steady rate a long sweep sees.  The speed-up should approach 2 on 2 idle
   cores.
 * per-case overhead of the Dask path: the same quasi-static cases (about 4 ms
@@ -34,11 +34,15 @@ from bbw_mj.sweep import run_sweep, sweep_from_table
 
 
 def _warm(seconds: float = 0.0) -> int:
-    """Import what a case needs, then hold the worker (so each worker gets one)."""
+    """Import what a case needs and compile the native callbacks (0.8 s once per
+    process), then hold the worker (so each worker gets one)."""
     import os
 
     import bbw_mj.sim  # noqa: F401
     import controllers.feedback_linearization  # noqa: F401
+    from bbw_mj import plant_native
+    if plant_native.available():
+        plant_native._compile()
     time.sleep(seconds)
     return os.getpid()
 
@@ -107,6 +111,13 @@ def machine_ceiling(repeat: int, n: int = 20_000_000) -> float:
     return 2 * one / two
 
 
+def default_physics_step() -> float:
+    """The reference model's physics step, s (what the cases use)."""
+    from bbw_mj.model import build_model
+    from bbw_mj.params import load_testbed
+    return float(build_model(load_testbed()).opt.timestep)
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--cases", type=int, default=8, help="closed-loop cases per sweep")
@@ -120,7 +131,7 @@ def main():
     closed = definition(args.cases, args.duration, "closed-loop")
     cheap = definition(args.cheap_cases, 0.3, "quasi-static")
     res: dict = {"cases": args.cases, "duration_s": args.duration,
-                 "physics_step_s": 1.25e-6, "cheap_cases": args.cheap_cases}
+                 "physics_step_s": default_physics_step(), "cheap_cases": args.cheap_cases}
     res["machine_ceiling_2_vs_1"] = machine_ceiling(args.repeat)
     t1, _, w1 = timed(closed, lambda: make_executor(1), 1, args.repeat)
     t2, _, w2 = timed(closed, lambda: make_executor(2), 2, args.repeat)

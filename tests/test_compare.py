@@ -1,6 +1,6 @@
 """bbw-mj compare: table, overlaid plots and the to-scale linkage schematic.
 
-Runs use the first 0.15 s of fast-apply with a 5 µs physics step (cheap; the
+Runs use the first 0.15–0.2 s of fast-apply at the default physics step (the
 comparison's wiring, not the physics step, is under test).
 """
 
@@ -80,12 +80,12 @@ def test_comparison_runs_match_direct_simulations(tmp_path, reference_testbed):
                                         "name": "tiny-bore"})
     with make_executor(2) as ex:
         r = compare_testbeds([reference_testbed, compact, tiny], [sc], feel, tmp_path, ex,
-                             duration=0.2, physics_step=5e-6)
+                             duration=0.2)
     runs = {run.label: run for run in r.runs}
     assert runs["tiny-bore"].status == "diverged"
     assert "tiny-bore on fast-apply: diverged" in r.markdown
     direct = simulate(compact, feel, sc, make_controller("feedback-linearization", compact, 1e-4),
-                      physics_step=5e-6, duration=0.2, record=False).metrics
+                      duration=0.2, record=False).metrics
     rows = {row["key"]: row for row in r.rows if row["scenario"] == "fast-apply"}
     for key in ("peak_piston_error_m", "p1_max_Pa", "peak_flow_m3ps", "saturation_time_s"):
         assert rows[key]["compact-cylinder"] == direct[key]

@@ -1,10 +1,9 @@
 """Sweeps: definition, sampling, validation, failures, determinism across executors, resume.
 
 Cost: closed-loop cases here run the first 0.15 s of fast-apply (the force ramp
-up to ~230 N) with a 5 µs physics step instead of 1.25 µs (about 0.8 s of
-wall time per case instead of ~2.5 s); what is tested — that a case is a pure
-function of its inputs and the table does not depend on the executor — holds
-for any step.
+up to ~230 N) at the default 10 µs physics step (well under a second of wall time
+per case); what is tested — that a case is a pure function of its inputs and the
+table does not depend on the executor — holds for any step.
 """
 
 from __future__ import annotations
@@ -37,7 +36,7 @@ base = "reference"
 feel = "conventional"
 scenarios = ["fast-apply"]
 duration = 0.15
-physics_step = 5e-6
+physics_step = 1e-5
 
 [[fields]]
 path = "geometry.r1"
@@ -80,7 +79,7 @@ def test_example_definition_loads():
     cases = d.cases()
     assert len(cases) == 9
     assert cases[4].values == (("geometry.r1", 0.07), ("geometry.alpha", 0.2618))
-    assert d.physics_step == 5e-6 and d.duration == 0.3
+    assert d.physics_step is None and d.duration == 0.3          # the model's step
 
 
 def _table(**over):
@@ -204,7 +203,7 @@ def test_quasi_static_agrees_with_the_closed_loop(reference_testbed):
     qs = quasi_static_metrics(reference_testbed, feel, sc, duration=0.3)
     cl = simulate(reference_testbed, feel, sc,
                   make_controller("feedback-linearization", reference_testbed, 1e-4),
-                  physics_step=5e-6, duration=0.3, record=False).metrics
+                  duration=0.3, record=False).metrics
     assert qs["p1_max_Pa"] == pytest.approx(cl["p1_max_Pa"], rel=0.01)     # 0.6 %
     assert qs["peak_flow_m3ps"] == pytest.approx(cl["peak_flow_m3ps"], rel=0.01)   # 0.2 %
     assert qs["peak_valve_command"] == pytest.approx(cl["peak_valve_command"], rel=0.01)
@@ -234,7 +233,7 @@ def test_sweep_with_impossible_and_diverging_cases(tmp_path):
         .replace("rod = 0.014 ", "rod = 0.002 ")
     (tmp_path / "thin-rod.toml").write_text(base)
     d = sweep_from_table({
-        "name": "failing", "base": "thin-rod.toml", "duration": 0.2, "physics_step": 5e-6,
+        "name": "failing", "base": "thin-rod.toml", "duration": 0.2, "physics_step": 1e-5,
         "fields": [{"path": "cylinder.bore", "values": [0.004, 0.025]},
                    {"path": "geometry.r1", "values": [0.07, 0.12, 0.3]}]},
         tmp_path / "failing.toml", tmp_path)
