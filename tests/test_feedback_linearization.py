@@ -143,7 +143,7 @@ def test_realistic_settings_fast_apply(reference_testbed, profile):
     # No limit cycle while the force is held and after the release: the motion left
     # is the loop's response to sensor noise — small, and broadband (no spectral
     # line: the strongest 4 Hz bin holds a small share of the velocity variance;
-    # measured 10 % and 12 %, a limit cycle would hold most of it).
+    # measured 10 % and 11 %, a limit cycle would hold most of it).
     t, v = r["time"], r["piston_velocity"]
     for lo, hi in ((0.35, 0.6), (2.45, 2.7)):
         sel = (t > lo) & (t < hi)
