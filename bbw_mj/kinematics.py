@@ -51,6 +51,10 @@ class LeverKinematics:
     m_piston: float
     I_swing: float  # barrel about C plus piston about its own centre, kg·m²
 
+    def __post_init__(self):
+        # The last scalar φ's terms: the loop asks for several quantities at one φ.
+        object.__setattr__(self, "_last", (math.nan, None))
+
     @classmethod
     def from_testbed(cls, testbed) -> "LeverKinematics":
         g, i = testbed.geometry, testbed.inertia
@@ -96,6 +100,14 @@ class LeverKinematics:
         return d, d1, d2, theta1
 
     def _terms_scalar(self, phi: float):
+        last_phi, last = self._last
+        if phi == last_phi:
+            return last
+        terms = self._terms_math(phi)
+        object.__setattr__(self, "_last", (phi, terms))
+        return terms
+
+    def _terms_math(self, phi: float):
         sp, cp = math.sin(phi), math.cos(phi)
         r1, a = self.r1, self.alpha
         cx, cz = self.l_c0 * math.cos(a), -r1 - self.l_c0 * math.sin(a)
@@ -159,7 +171,10 @@ class LeverKinematics:
     # -- dynamics in the piston coordinate -------------------------------
     def effective_mass(self, phi):
         """Exact generalized mass m(φ) seen at the piston, kg (swing included)."""
-        d, J, _, th1 = self._terms(phi)
+        return self._mass_of_terms(self._terms(phi))
+
+    def _mass_of_terms(self, terms):
+        d, J, _, th1 = terms
         M_phi = (self.I_pedal + self.m_piston * J ** 2
                  + (self.I_swing + self.m_piston * d ** 2) * th1 ** 2)
         return M_phi / J ** 2
@@ -171,10 +186,14 @@ class LeverKinematics:
 
     def effective_mass_derivatives(self, phi, h=1e-5):
         """(m, dm/ds_k, d²m/ds_k²) in kg, kg/m, kg/m² by central differences in φ."""
-        if not isinstance(phi, (float, int)):
+        if isinstance(phi, (float, int)):      # the neighbours bypass the one-φ cache
+            m0 = self.effective_mass(phi)
+            mp = self._mass_of_terms(self._terms_math(phi + h))
+            mm = self._mass_of_terms(self._terms_math(phi - h))
+        else:
             phi = np.asarray(phi, dtype=float)
-        m0 = self.effective_mass(phi)
-        mp, mm = self.effective_mass(phi + h), self.effective_mass(phi - h)
+            m0 = self.effective_mass(phi)
+            mp, mm = self.effective_mass(phi + h), self.effective_mass(phi - h)
         m_phi = (mp - mm) / (2 * h)
         m_phiphi = (mp - 2 * m0 + mm) / h ** 2
         J, J1, _ = self.jacobian_derivatives(phi)

@@ -206,15 +206,19 @@ def seal_friction_force(data: mujoco.MjData, dof: int) -> float:
     joint damping (viscous a_f·ṡ) plus the frictionloss constraint force (Coulomb, sticking)."""
     force = float(data.qfrc_damper[dof])
     n = data.nefc
-    if n:
-        rows = (data.efc_type[:n] == _FRICTION_DOF) & (data.efc_id[:n] == dof)
-        force += float(data.efc_force[:n][rows].sum())
+    if n:        # a handful of rows: plain Python beats numpy masks here
+        types, ids = data.efc_type[:n].tolist(), data.efc_id[:n].tolist()
+        forces = data.efc_force[:n].tolist()
+        for ty, i, f in zip(types, ids, forces):
+            if ty == _FRICTION_DOF and i == dof:
+                force += f
     return force
 
 
 def loop_gap(data: mujoco.MjData, idx: RigIndex) -> float:
     """Distance between rod eye and rod end, m (the loop-closure residual)."""
-    return float(np.linalg.norm(data.site_xpos[idx.rod_eye_site] - data.site_xpos[idx.rod_end_site]))
+    xpos = data.site_xpos
+    return math.dist(xpos[idx.rod_eye_site].tolist(), xpos[idx.rod_end_site].tolist())
 
 
 def reset_to_rest(model: mujoco.MjModel, data: mujoco.MjData, idx: RigIndex) -> None:

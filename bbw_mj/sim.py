@@ -164,8 +164,8 @@ def simulate(testbed: Testbed, profile, scenario: Scenario, controller, *,
     from .metrics import MetricsSink
     metrics_sink = MetricsSink(profile)
     sinks = [metrics_sink, *sinks]
-    n_rec = n_samples if record else 1
-    ch = {name: np.empty(n_rec) for name in CHANNELS}
+    # One row per sample, channels in CHANNELS order (split into arrays at the end).
+    rows = np.empty((n_samples if record else 0, len(CHANNELS)))
     terms: dict[str, np.ndarray] = {}
     info = {"testbed": testbed.name, "scenario": scenario.name, "controller": controller.name,
             "control_period": control_period, "physics_step": dt, "samples": n_samples,
@@ -212,14 +212,13 @@ def simulate(testbed: Testbed, profile, scenario: Scenario, controller, *,
                        plant.valve_opening if k else 0.0, plant.q1, plant.q2,
                        p1 * A1 - p2 * A2, seal_friction_force(data, da), loop_gap(data, idx),
                        _PHASE[ref.phase])
-                j = k if record else 0
-                for name, value in zip(CHANNELS, row):
-                    ch[name][j] = value
-                for name, value in cmd.terms.items():
-                    arr = terms.get(name)
-                    if arr is None:
-                        arr = terms[name] = np.full(n_rec, np.nan)
-                    arr[j] = value
+                if record:
+                    rows[k] = row
+                    for name, value in cmd.terms.items():
+                        arr = terms.get(name)
+                        if arr is None:
+                            arr = terms[name] = np.full(n_samples, np.nan)
+                        arr[k] = value
                 values = dict(zip(CHANNELS, map(float, row)))
                 for sink in sinks:
                     sink.sample(k, values, cmd.terms)
@@ -255,8 +254,8 @@ def simulate(testbed: Testbed, profile, scenario: Scenario, controller, *,
     # Wall-clock profile of the run (not logged: logs hold only simulation results).
     info["wall_s"] = perf_counter() - wall_start
     info["wall_physics_s"] = wall_physics      #: inside mj_step (MuJoCo + hydraulics)
-    if not record:
-        ch, terms = {}, {}
+    # A run that stopped early (divergence) raised above; here every row is filled.
+    ch = {name: rows[:, i].copy() for i, name in enumerate(CHANNELS)} if record else {}
     return SimResult(ch, terms, timing, warnings, plant.cavitation_steps, info,
                      metrics_sink.metrics(warnings, plant.cavitation_steps), profile)
 
@@ -283,11 +282,12 @@ def _check_state(data, plant: HydraulicCylinder, testbed: Testbed, t: float) -> 
             raise SimulationDiverged(t, f"MuJoCo {mujoco.mjtWarning(w).name} (it reset the "
                                      f"state)", _state(data, plant))
     a = plant.act_adr
-    act, qpos, qvel = data.act, data.qpos, data.qvel
-    p1, p2 = act[a], act[a + 1]
-    s, v = qpos[plant.qpos_adr], qvel[plant.dof_adr]
+    p1, p2 = data.act[a], data.act[a + 1]
+    s, v = data.qpos[plant.qpos_adr], data.qvel[plant.dof_adr]
     # A sum is finite only if every term is (an overflow to inf is a divergence too).
-    finite = math.isfinite(p1 + p2 + s + v + qpos.sum() + qvel.sum())
+    # The other coordinates need no check: MuJoCo resets a non-finite qpos or qvel
+    # and raises one of the warnings above.
+    finite = math.isfinite(p1 + p2 + s + v)
     p_max = 10.0 * max(testbed.fluid.p_supply, 1e6)
     if finite and p1 <= p_max and p2 <= p_max and -1e-3 <= s <= testbed.cylinder.stroke + 1e-3 \
             and abs(v) <= 100.0:
