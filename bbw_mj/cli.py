@@ -150,9 +150,9 @@ def cmd_inspect(args) -> int:
     from .mcap_log import read_log
     log = read_log(args.log, stream=args.stream)
     print(f"log: {log.path}  status: {log.status}")
-    for topic, fields in log.topics.items():
+    for group, fields in log.topics.items():      # /sample's groups, /controller
         t = fields["time"]
-        print(f"  {topic:<14} {len(t):>8} messages  t = {t[0]:.4f} … {t[-1]:.4f} s  "
+        print(f"  {group:<14} {len(t):>8} samples  t = {t[0]:.4f} … {t[-1]:.4f} s  "
               f"fields: {', '.join(k for k in fields if k != 'time')}")
     for name, md in log.metadata.items():
         print(f"  metadata {name}: " + ", ".join(f"{k}={v}" for k, v in md.items()))

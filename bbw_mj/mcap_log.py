@@ -2,14 +2,16 @@
 
 Layout (docs/logs.md):
 
-* one JSON message per topic per control sample, log_time = publish_time =
-  simulation time in ns; topics group the loop's channels by meaning
-  (``TOPICS``) and every message also carries ``time`` (s);
-* ``/controller``: the controller's named internal terms;
+* ``/sample``: one message per control sample, log_time = publish_time =
+  simulation time in ns, encoded as CDR with a ``ros2msg`` schema
+  (``bbw_mj/Sample``: ``time`` in s, then one nested message per group of the
+  loop's channels, ``TOPICS``), the unit of every field in the schema's
+  comments; Foxglove decodes and plots it natively
+  (``/sample.piston.piston_position``);
+* ``/controller``: the controller's named internal terms, CDR with a schema
+  made from the first sample's names (JSON for names ROS does not allow);
 * ``/events``: run start, MuJoCo warnings and the final status with its
-  diagnostic message (``ok``, ``diverged``, ``interrupted``, ``error``);
-* schemas: JSON Schema (``jsonschema`` encoding) with the unit of each field,
-  so Foxglove plots every field;
+  diagnostic message (``ok``, ``diverged``, ``interrupted``, ``error``), JSON;
 * attachments: ``model.xml`` (compiled MJCF of the run), ``params.toml``
   (the complete resolved parameter set), ``scenario.toml``;
 * metadata ``run``: bbw-mj, mujoco, numpy, Python versions, git commit, seed,
@@ -18,13 +20,16 @@ Layout (docs/logs.md):
   the file is finished (summary, CRCs) on every normal end, on Ctrl-C and on an
   error such as a divergence.
 
-Non-finite numbers are written as JSON ``null`` (JSON has no NaN) and read back as NaN.
+CDR carries NaN and infinities as they are.  The reader also reads the
+earlier layout (one JSON message per group topic, non-finite numbers as null).
 """
 
 from __future__ import annotations
 
 import json
 import platform
+import re
+import struct
 import subprocess
 import sys
 import time
@@ -35,7 +40,8 @@ import numpy as np
 
 from .errors import BbwError
 
-#: Topic → channels of ``bbw_mj.sim.CHANNELS`` it carries.
+#: Group → channels of ``bbw_mj.sim.CHANNELS`` it carries: the nested messages of a
+#: ``/sample`` message (and, in the earlier layout, one topic each).
 TOPICS = {
     "/driver": ("driver_force", "pad_force", "pad_force_measured"),
     "/pedal": ("pedal_angle", "pedal_angle_measured", "pedal_travel"),
@@ -49,6 +55,12 @@ TOPICS = {
     "/diagnostics": ("loop_gap",),
 }
 SIM_TIME_PER_CHUNK = 0.05  # s of simulated time per zstd chunk (a kill loses at most this)
+SAMPLE_TOPIC = "/sample"
+#: CDR encapsulation header: plain CDR, little endian (what ROS 2 writes).
+CDR_LE = b"\x00\x01\x00\x00"
+#: Field names a ros2msg schema allows (lower case, no double or trailing underscore).
+ROS_FIELD_NAME = re.compile(r"^(?!.*__)(?!.*_$)[a-z][a-z0-9_]*$")
+_MSG_RULE = "=" * 80
 
 
 class LogError(BbwError):
@@ -66,12 +78,53 @@ def _json_template(keys) -> str:
     return "{" + ", ".join(f"{k}: %s" for k in keys) + "}"
 
 
-def _schema(topic: str, fields, units: dict) -> bytes:
-    props = {"time": {"type": "number", "description": "simulation time, s"}}
-    for f in fields:
-        props[f] = {"type": ["number", "null"], "description": units.get(f, "")}
-    return json.dumps({"title": f"bbw_mj{topic.replace('/', '.')}", "type": "object",
-                       "properties": props, "required": ["time", *fields]}).encode()
+def _group_type(topic: str) -> str:
+    """'/hydraulics' → 'bbw_mj/Hydraulics' (the nested message type of a group)."""
+    return "bbw_mj/" + topic.strip("/").capitalize()
+
+
+def sample_schema(units: dict) -> str:
+    """The ros2msg definition of ``bbw_mj/Sample``: time, then one nested message per group."""
+    lines = ["# One control sample of a bbw-mj run (SI units).", "float64 time  # s, simulation time"]
+    lines += [f"{_group_type(t)} {t.strip('/')}" for t in TOPICS]
+    for topic, fields in TOPICS.items():
+        lines += [_MSG_RULE, f"MSG: {_group_type(topic)}"]
+        lines += [f"float64 {f}  # {units.get(f, '')}".rstrip() for f in fields]
+    return "\n".join(lines) + "\n"
+
+
+def flat_schema(name: str, fields) -> str:
+    """A ros2msg definition of ``time`` and float64 ``fields`` (the controller's terms)."""
+    lines = [f"# {name}: controller internals, SI units", "float64 time  # s, simulation time"]
+    return "\n".join(lines + [f"float64 {f}" for f in fields]) + "\n"
+
+
+def schema_fields(text: str) -> list[tuple[str | None, str]]:
+    """(group, field) of every float64 of one of these ros2msg definitions, in wire order.
+
+    Only the layout this module writes: float64 fields, and nested message
+    fields of types defined in the ``MSG:`` sections (group None: top level).
+    """
+    sections, current = {None: []}, None
+    for raw in text.splitlines():
+        line = raw.split("#", 1)[0].strip()
+        if not line:
+            continue
+        if line.startswith("MSG:"):
+            current = line[4:].strip()
+            sections[current] = []
+        elif not line.startswith("==="):
+            kind, name = line.split()[:2]
+            sections[current].append((kind, name))
+    out = []
+    for kind, name in sections[None]:
+        if kind == "float64":
+            out.append((None, name))
+        elif kind in sections:
+            out += [(name, f) for k, f in sections[kind] if k == "float64"]
+        else:
+            raise LogError(f"schema field type {kind!r} is not one this reader knows")
+    return out
 
 
 def git_commit(repo: Path | None = None) -> str:
@@ -112,26 +165,19 @@ class McapSink:
 
     def start(self, info: dict) -> None:
         from mcap.writer import CompressionType, Writer
-        per_sample = 40 * sum(len(v) + 1 for v in TOPICS.values()) + 600  # bytes, JSON estimate
+        n_fields = 1 + sum(len(v) for v in TOPICS.values())
+        per_sample = 8 * n_fields + 8 * 24 + 120  # bytes: sample, controller terms, records
         chunk = int(max(32 * 1024, SIM_TIME_PER_CHUNK / info["control_period"] * per_sample))
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._file = open(self.path, "wb")
         w = self._writer = Writer(self._file, chunk_size=chunk, compression=CompressionType.ZSTD,
                                   enable_crcs=True, enable_data_crcs=True)
         w.start(profile="", library="bbw-mj")
-        self._channels = {}
-        for topic, fields in TOPICS.items():
-            sid = w.register_schema(f"bbw_mj{topic.replace('/', '.')}", "jsonschema",
-                                    _schema(topic, fields, self.units))
-            self._channels[topic] = (w.register_channel(topic, "json", sid), fields)
-        self._templates = [(cid, _json_template(fields), fields)
-                           for cid, fields in self._channels.values()]
-        self._ctrl_templates = {}
-        sid = w.register_schema("bbw_mj.controller", "jsonschema", json.dumps(
-            {"title": "bbw_mj.controller", "type": "object",
-             "description": "controller internals, SI units; fields depend on the controller",
-             "additionalProperties": {"type": ["number", "null"]}}).encode())
-        self._ctrl_channel = w.register_channel("/controller", "json", sid)
+        sid = w.register_schema("bbw_mj/Sample", "ros2msg", sample_schema(self.units).encode())
+        self._sample_channel = w.register_channel(SAMPLE_TOPIC, "cdr", sid)
+        self._sample_fields = [f for fields in TOPICS.values() for f in fields]
+        self._sample_struct = struct.Struct(f"<{n_fields}d")
+        self._ctrl_channels = {}
         sid = w.register_schema("bbw_mj.event", "jsonschema", json.dumps(
             {"title": "bbw_mj.event", "type": "object",
              "properties": {"time": {"type": "number"}, "kind": {"type": "string"},
@@ -145,6 +191,28 @@ class McapSink:
         self._event(0.0, "start", f"run of {info.get('duration', 0):g} s started")
         self._last_time = 0.0
 
+    def _controller_channel(self, keys: tuple):
+        """(channel id, struct or None, JSON template or None) for one set of term names.
+
+        CDR when every name is a valid ros2msg field name, JSON otherwise; a new
+        set of names (a controller whose terms change) gets a channel of its own.
+        """
+        w = self._writer
+        if keys and "time" not in keys and all(ROS_FIELD_NAME.match(k) for k in keys):
+            name = "bbw_mj/ControllerTerms"
+            sid = w.register_schema(name, "ros2msg", flat_schema(name, keys).encode())
+            cid = w.register_channel("/controller", "cdr", sid)
+            entry = (cid, struct.Struct(f"<{1 + len(keys)}d"), None)
+        else:
+            sid = w.register_schema("bbw_mj.controller", "jsonschema", json.dumps(
+                {"title": "bbw_mj.controller", "type": "object",
+                 "description": "controller internals, SI units; fields depend on the controller",
+                 "additionalProperties": {"type": ["number", "null"]}}).encode())
+            cid = w.register_channel("/controller", "json", sid)
+            entry = (cid, None, _json_template(keys))
+        self._ctrl_channels[keys] = entry
+        return entry
+
     def _event(self, t: float, kind: str, message: str) -> None:
         ns = int(round(t * 1e9))
         self._writer.add_message(self._event_channel, ns, json.dumps(
@@ -154,19 +222,16 @@ class McapSink:
         t = values["time"]
         ns = int(round(t * 1e9))
         add = self._writer.add_message
-        num = _json_number
-        tt = num(t)
-        # Messages are formatted from per-topic templates: the bytes json.dumps
-        # would write (tests/test_mcap_log.py), at a fraction of its cost.
-        for cid, template, fields in self._templates:
-            msg = template % (tt, *[num(values[f]) for f in fields])
-            add(cid, ns, msg.encode(), ns)
+        add(self._sample_channel, ns,
+            CDR_LE + self._sample_struct.pack(t, *[values[f] for f in self._sample_fields]), ns)
         keys = tuple(terms)
-        template = self._ctrl_templates.get(keys)
-        if template is None:
-            template = self._ctrl_templates[keys] = _json_template(keys)
-        msg = template % (tt, *[num(float(v)) for v in terms.values()])
-        add(self._ctrl_channel, ns, msg.encode(), ns)
+        cid, packer, template = self._ctrl_channels.get(keys) or self._controller_channel(keys)
+        if packer is not None:
+            data = CDR_LE + packer.pack(t, *map(float, terms.values()))
+        else:
+            data = (template % (_json_number(t),
+                                *[_json_number(float(v)) for v in terms.values()])).encode()
+        add(cid, ns, data, ns)
         self._last_time = t
 
     def warning(self, t: float, text: str) -> None:
@@ -227,26 +292,31 @@ class LogData:
         return pd.DataFrame(self.channels()).set_index("time")
 
 
-def _messages(path: Path, stream: bool):
+def _records(path: Path, stream: bool):
+    """Yield ('message', (topic, encoding, schema text), message), ('attachment', name,
+    data) and ('metadata', name, dict); ``stream`` reads record by record (a killed run)."""
     from mcap.reader import make_reader
+    from mcap.records import Attachment, Channel, Message, Metadata, Schema
     from mcap.stream_reader import StreamReader
-    from mcap.records import Channel, Message
     f = open(path, "rb")
     try:
         if not stream:
             reader = make_reader(f, validate_crcs=True)
-            for _schema, channel, message in reader.iter_messages():
-                yield "message", channel.topic, message
+            for schema, channel, message in reader.iter_messages():
+                yield "message", (channel.id, channel.topic, channel.message_encoding,
+                                  schema.data if schema else b""), message
             for att in reader.iter_attachments():
                 yield "attachment", att.name, att.data
             for md in reader.iter_metadata():
                 yield "metadata", md.name, md.metadata
             return
-        channels = {}
-        from mcap.records import Attachment, Metadata
+        schemas, channels = {}, {}
         for record in StreamReader(f, skip_magic=False, emit_chunks=False, validate_crcs=True).records:
-            if isinstance(record, Channel):
-                channels[record.id] = record.topic
+            if isinstance(record, Schema):
+                schemas[record.id] = record.data
+            elif isinstance(record, Channel):
+                channels[record.id] = (record.id, record.topic, record.message_encoding,
+                                       schemas.get(record.schema_id, b""))
             elif isinstance(record, Message):
                 yield "message", channels[record.channel_id], record
             elif isinstance(record, Attachment):
@@ -255,6 +325,29 @@ def _messages(path: Path, stream: bool):
                 yield "metadata", record.name, record.metadata
     finally:
         f.close()
+
+
+def _decode_cdr(path, topic, schema: bytes, payloads: list[bytes]):
+    """{(group, field): column} of a channel's CDR messages (float64 fields only)."""
+    fields = schema_fields(schema.decode())
+    size = 4 + 8 * len(fields)
+    if any(len(p) != size or p[:4] != CDR_LE for p in payloads):
+        raise LogError(f"{path}: a {topic} message does not match its schema "
+                       f"({len(fields)} little-endian float64 fields)")
+    table = np.frombuffer(b"".join(p[4:] for p in payloads), dtype="<f8")
+    table = table.reshape(len(payloads), len(fields))
+    return {key: table[:, j].copy() for j, key in enumerate(fields)}
+
+
+def _merge(parts):
+    """One topic's arrays from its channels' (log times, {field: column}), in log-time order;
+    a field a channel lacks is NaN there."""
+    names = list(dict.fromkeys(k for _, cols in parts for k in cols))
+    times = np.concatenate([t for t, _ in parts])
+    cols = {k: np.concatenate([c.get(k, np.full(len(t), np.nan)) for t, c in parts])
+            for k in names}
+    order = np.argsort(times, kind="stable")
+    return times[order], {k: v[order] for k, v in cols.items()}
 
 
 def read_log(path: str | Path, *, stream: bool = False) -> LogData:
@@ -266,19 +359,19 @@ def read_log(path: str | Path, *, stream: bool = False) -> LogData:
     with open(path, "rb") as fh:
         if fh.read(8) != b"\x89MCAP0\r\n":
             raise LogError(f"{path}: not an MCAP file (bad magic)")
-    rows: dict[str, list] = {}
-    times: dict[str, list] = {}
+    by_channel: dict[int, tuple] = {}          # id → (topic, encoding, schema, payloads, times)
     attachments, metadata = {}, {}
     events = []
     try:
-        for kind, name, payload in _messages(path, stream):
+        for kind, name, payload in _records(path, stream):
             if kind == "message":
-                msg = json.loads(payload.data)
-                if name == "/events":
-                    events.append(msg)
+                cid, topic, encoding, schema = name
+                if topic == "/events":
+                    events.append(json.loads(payload.data))
                     continue
-                rows.setdefault(name, []).append(msg)
-                times.setdefault(name, []).append(payload.log_time)
+                entry = by_channel.setdefault(cid, (topic, encoding, schema, [], []))
+                entry[3].append(payload.data)
+                entry[4].append(payload.log_time)
             elif kind == "attachment":
                 attachments[name] = bytes(payload)
             else:
@@ -289,10 +382,26 @@ def read_log(path: str | Path, *, stream: bool = False) -> LogData:
         if not stream:
             raise LogError(f"{path}: unreadable MCAP ({type(err).__name__}: {err}); "
                            "a killed run can be read with stream=True") from None
-    topics = {}
-    for topic, msgs in rows.items():
-        keys = list(msgs[0].keys())
-        topics[topic] = {k: np.array([np.nan if m.get(k) is None else m[k] for m in msgs],
-                                     dtype=float) for k in keys}
-    return LogData(path, topics, {k: np.array(v, dtype=np.int64) for k, v in times.items()},
-                   attachments, metadata, events)
+    parts: dict[str, list] = {}
+    for topic, encoding, schema, payloads, times in by_channel.values():
+        t = np.array(times, dtype=np.int64)
+        if encoding == "cdr":
+            cols = _decode_cdr(path, topic, schema, payloads)
+            groups = dict.fromkeys(g for g, _ in cols)
+            for g in groups:             # /sample: one array set per group, each with time
+                name = topic if g is None else f"/{g}"
+                sub = {"time": cols[(None, "time")]} if g is not None else {}
+                sub.update({f: c for (gg, f), c in cols.items() if gg == g})
+                parts.setdefault(name, []).append((t, sub))
+        else:
+            msgs = [json.loads(p) for p in payloads]
+            keys = list(dict.fromkeys(k for m in msgs for k in m))
+            cols = {k: np.array([np.nan if m.get(k) is None else m[k] for m in msgs], dtype=float)
+                    for k in keys}
+            parts.setdefault(topic, []).append((t, cols))
+    topics, log_times = {}, {}
+    for name, p in parts.items():
+        if name == SAMPLE_TOPIC:          # only its groups carry fields
+            continue
+        log_times[name], topics[name] = _merge(p)
+    return LogData(path, topics, log_times, attachments, metadata, events)

@@ -12,7 +12,6 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import mujoco
-import numpy as np
 
 from .hydraulics import rest_pressures
 from .kinematics import PISTON_INERTIA_CM, LeverKinematics

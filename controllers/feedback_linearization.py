@@ -217,8 +217,10 @@ class FeedbackLinearizingController:
             G = k * (c1 * orifice(p1 - self._pt, pc) + c2 * orifice(self._ps - p2, pc))
             branch = -1
         U = N / G if G > 0.0 else 0.0
+        # Logged names (docs/logs.md): lower case, as ros2msg field names must be.
         return U, N, branch, {"mass": m, "mass_ds": m_s, "hydraulic_stiffness": K_h,
-                              "dFf": dFf, "dFk": dFk, "G": G}
+                              "friction_force_rate": dFf, "pad_force_term_rate": dFk,
+                              "valve_gain": G}
 
     # -- protocol -------------------------------------------------------------
     def reset(self, meas: Measurement, ref: Reference) -> None:
@@ -265,6 +267,7 @@ class FeedbackLinearizingController:
         u = saturate(U)
         self._s_hat, self._v_hat, self._a_hat = s_hat, v_hat, a_hat
         self._d_hat, self._a_model = d_hat, a_model
-        terms.update({"v": v_cmd, "N": N, "branch": branch, "s_hat": s_hat, "v_hat": v_hat,
-                      "a_hat": a_hat, "d_hat": d_hat, "force_rate": dF})
+        terms.update({"jerk_command": v_cmd, "valve_numerator": N, "branch": branch,
+                      "s_hat": s_hat, "v_hat": v_hat, "a_hat": a_hat, "d_hat": d_hat,
+                      "force_rate": dF})
         return Command(u, U, terms)

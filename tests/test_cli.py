@@ -72,7 +72,7 @@ def test_run_writes_log_summary_and_plots(short_run):
 
 def test_inspect_export_plot(short_run, tmp_path):
     r = run_cli("inspect", str(short_run / "run.mcap"))
-    assert r.returncode == 0 and "/piston" in r.stdout and "501 messages" in r.stdout
+    assert r.returncode == 0 and "/piston" in r.stdout and "501 samples" in r.stdout
     assert "git_commit" in r.stdout and "params.toml" in r.stdout
     csv = tmp_path / "x.csv"
     r = run_cli("export", str(short_run / "run.mcap"), "--csv", str(csv))

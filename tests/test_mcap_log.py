@@ -18,7 +18,7 @@ from mcap.reader import make_reader
 
 from bbw_mj.errors import SimulationDiverged
 from bbw_mj.feel_profile import load_feel_profile
-from bbw_mj.mcap_log import McapSink, LogError, read_log
+from bbw_mj.mcap_log import TOPICS, LogError, McapSink, read_log
 from bbw_mj.run import RunSpec, execute, spec_from_log
 from bbw_mj.scenarios import BUILTIN, Scenario
 from bbw_mj.sim import CHANNELS, simulate
@@ -48,18 +48,41 @@ def test_round_trip_exact_schemas_and_crcs(reference_testbed, tmp_path):
     np.testing.assert_array_equal(log.log_time_ns["/piston"], np.round(r["time"] * 1e9).astype(np.int64))
     assert log.attachments["x.txt"] == b"hello" and log.metadata["run"] == {"seed": "1"}
     assert log.status == "ok"
-    # Every message validates against its channel's JSON schema; CRCs checked by mcap itself.
+    # Every message decodes with its channel's schema through an independent decoder
+    # (the MCAP project's ros2msg/CDR one, as Foxglove reads it) to the same values;
+    # the JSON ones validate against their JSON schema; CRCs checked by mcap itself.
+    from mcap_ros2.decoder import DecoderFactory
+    factory = DecoderFactory()
+    decoders, seen = {}, {}
     with open(path, "rb") as fh:
         reader = make_reader(fh, validate_crcs=True)
         summary = reader.get_summary()
-        assert summary.statistics.message_count == len(r["time"]) * 8 + 2  # 8 topics + 2 events
-        validators = {}
+        assert summary.statistics.message_count == len(r["time"]) * 2 + 2  # sample, terms; 2 events
         for schema, channel, message in reader.iter_messages():
-            if channel.topic not in validators:
-                assert schema.encoding == "jsonschema" and channel.message_encoding == "json"
-                validators[channel.topic] = jsonschema.Draft202012Validator(json.loads(schema.data))
-            validators[channel.topic].validate(json.loads(message.data))
-    assert set(validators) >= {"/driver", "/piston", "/hydraulics", "/valve", "/controller", "/events"}
+            seen[channel.topic] = (schema.encoding, channel.message_encoding)
+            if channel.message_encoding == "cdr":
+                if channel.id not in decoders:
+                    decoders[channel.id] = factory.decoder_for("cdr", schema)
+                msg = decoders[channel.id](message.data)
+                k = int(round(msg.time / 1e-4))
+                if channel.topic == "/sample":
+                    for topic, fields in TOPICS.items():
+                        group = getattr(msg, topic.strip("/"))
+                        for f in fields:
+                            assert getattr(group, f) == r[f][k] or (
+                                np.isnan(getattr(group, f)) and np.isnan(r[f][k])), (topic, f, k)
+                else:
+                    for name, arr in r.terms.items():
+                        assert getattr(msg, name) == arr[k], (name, k)
+            else:
+                jsonschema.Draft202012Validator(json.loads(schema.data)).validate(
+                    json.loads(message.data))
+    assert seen == {"/sample": ("ros2msg", "cdr"), "/controller": ("ros2msg", "cdr"),
+                    "/events": ("jsonschema", "json")}
+    # Units travel in the schema's comments.
+    text = summary.schemas[next(c.schema_id for c in summary.channels.values()
+                                if c.topic == "/sample")].data.decode()
+    assert "float64 p1  # Pa" in text and "float64 piston_position  # m" in text
 
 
 def test_chunks_cover_at_most_a_tenth_of_a_second(reference_testbed, tmp_path):
@@ -174,8 +197,8 @@ def test_foxglove_layout_refers_to_logged_fields():
     paths += [cfg["xAxisPath"]["value"] for cfg in layout["configById"].values() if "xAxisPath" in cfg]
     assert len(paths) >= 10
     for p in paths:
-        topic, field = p.rsplit(".", 1)
-        assert field in TOPICS[topic], p
+        topic, group, field = p.split(".")
+        assert topic == "/sample" and field in TOPICS["/" + group], p
 
 
 def test_same_inputs_same_seed_bit_identical_messages(reference_testbed, tmp_path):
@@ -195,7 +218,7 @@ def test_same_inputs_same_seed_bit_identical_messages(reference_testbed, tmp_pat
 
     a = raw(execute(spec, tmp_path / "a", plots=False).log)
     b = raw(execute(spec, tmp_path / "b", plots=False).log)
-    assert a == b and len(a[0]) > 1000
+    assert a == b and len(a[0]) == 2 * 301 + 2      # sample + terms per sample, 2 events
 
 
 def test_message_templates_write_what_json_dumps_writes():
@@ -211,3 +234,29 @@ def test_message_templates_write_what_json_dumps_writes():
         ref = json.dumps({"time": t, **{k: (v if np.isfinite(v) else None)
                                         for k, v in zip(keys, vals)}})
         assert _json_template(keys) % (_json_number(t), *map(_json_number, vals)) == ref
+
+
+def test_reads_the_earlier_json_layout(tmp_path):
+    """Logs of earlier versions (one JSON message per group topic, null for non-finite)
+    still read into the same arrays."""
+    from mcap.writer import Writer
+    path = tmp_path / "old.mcap"
+    with open(path, "wb") as fh:
+        w = Writer(fh)
+        w.start(profile="", library="bbw-mj")
+        sid = w.register_schema("bbw_mj.piston", "jsonschema", b"{}")
+        piston = w.register_channel("/piston", "json", sid)
+        events = w.register_channel("/events", "json", sid)
+        for k in range(3):
+            ns = k * 100_000
+            msg = {"time": k * 1e-4, "piston_position": 0.048 + k * 1e-6,
+                   "tracking_error": None if k == 1 else 1e-6}
+            w.add_message(piston, ns, json.dumps(msg).encode(), ns)
+        w.add_message(events, 200_000, json.dumps({"time": 2e-4, "kind": "ok",
+                                                    "message": "ok"}).encode(), 200_000)
+        w.finish()
+    log = read_log(path)
+    p = log.topics["/piston"]
+    np.testing.assert_array_equal(p["piston_position"], [0.048, 0.048 + 1e-6, 0.048 + 2e-6])
+    assert np.isnan(p["tracking_error"][1]) and p["tracking_error"][0] == 1e-6
+    assert log.status == "ok" and list(log.log_time_ns["/piston"]) == [0, 100_000, 200_000]

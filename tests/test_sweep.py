@@ -310,7 +310,7 @@ def test_case_logs_are_identical_across_executors(tmp_path):
         contents.append([(p.parent.name, _log_contents(p)) for p in logs])
     assert contents[0] == contents[1]
     (_, (msgs, _, meta)), (_, (msgs_b, _, _)) = contents[0]
-    assert len(msgs) > 2000 and msgs != msgs_b          # two different cases, full logs
+    assert len(msgs) == 2 * 301 + 2 and msgs != msgs_b    # two different cases, full logs
     assert dict(meta)["run"]["command_line"].startswith("bbw-mj sweep case ")
 
 
