@@ -260,3 +260,28 @@ def test_reads_the_earlier_json_layout(tmp_path):
     np.testing.assert_array_equal(p["piston_position"], [0.048, 0.048 + 1e-6, 0.048 + 2e-6])
     assert np.isnan(p["tracking_error"][1]) and p["tracking_error"][0] == 1e-6
     assert log.status == "ok" and list(log.log_time_ns["/piston"]) == [0, 100_000, 200_000]
+
+
+def test_controller_terms_of_any_names_and_changing_sets(tmp_path):
+    """Names ROS does not allow go to JSON, a new set of names mid-run gets its own channel;
+    read back they merge into one table in time order, NaN where a sample lacked a term."""
+    path = tmp_path / "c.mcap"
+    sink = McapSink(path, units=CHANNELS, attachments={}, metadata={})
+    sink.start({"control_period": 1e-4, "duration": 4e-4})
+    terms = [{"Kp": 1.0, "x": 2.0}, {"a": 3.0, "b": 4.0}, {"a": 5.0}, {"a": 6.0, "b": np.inf}]
+    for k, t in enumerate(terms):
+        values = {name: float(k) for name in CHANNELS}
+        values["time"] = k * 1e-4
+        sink.sample(k, values, t)
+    sink.finish("ok")
+    log = read_log(path)
+    c = log.controller_terms
+    np.testing.assert_array_equal(c["time"], [k * 1e-4 for k in range(4)])
+    np.testing.assert_array_equal(c["Kp"], [1.0, np.nan, np.nan, np.nan])
+    np.testing.assert_array_equal(c["a"], [np.nan, 3.0, 5.0, 6.0])
+    np.testing.assert_array_equal(c["b"], [np.nan, 4.0, np.nan, np.inf])
+    np.testing.assert_array_equal(log.topics["/piston"]["piston_position"], [0.0, 1.0, 2.0, 3.0])
+    with open(path, "rb") as fh:
+        encodings = sorted(ch.message_encoding for ch in make_reader(fh).get_summary()
+                           .channels.values() if ch.topic == "/controller")
+    assert encodings == ["cdr", "cdr", "json"]
