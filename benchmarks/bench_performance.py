@@ -210,7 +210,7 @@ def main():
     parts = [("MuJoCo's step, bare (mechanics, loop closure, friction)", a * n_sub),
              ("hydraulic callbacks and the closed loop's extra constraints", physics - a * n_sub),
              ("loop in Python: sensors, reference, controller, metrics", python),
-             ("MCAP logging (8 JSON messages per sample)", logging)]
+             ("MCAP logging (/sample and /controller, CDR)", logging)]
     print(f"  where the time goes, per {rc.timing.control_period * 1e6:g} µs control period "
           f"({n_sub} physics steps) of (d):")
     for label, us in parts:
