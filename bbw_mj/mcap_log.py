@@ -114,8 +114,10 @@ def schema_fields(text: str) -> list[tuple[str | None, str]]:
             current = line[4:].strip()
             sections[current] = []
         elif not line.startswith("==="):
-            kind, name = line.split()[:2]
-            sections[current].append((kind, name))
+            words = line.split()
+            if len(words) < 2:
+                raise LogError(f"schema line {raw!r} is not 'TYPE NAME'")
+            sections[current].append((words[0], words[1]))
     out = []
     for kind, name in sections[None]:
         if kind == "float64":
@@ -327,12 +329,12 @@ def _records(path: Path, stream: bool):
         f.close()
 
 
-def _decode_cdr(path, topic, schema: bytes, payloads: list[bytes]):
+def _decode_cdr(schema: bytes, payloads: list[bytes]):
     """{(group, field): column} of a channel's CDR messages (float64 fields only)."""
     fields = schema_fields(schema.decode())
     size = 4 + 8 * len(fields)
     if any(len(p) != size or p[:4] != CDR_LE for p in payloads):
-        raise LogError(f"{path}: a {topic} message does not match its schema "
+        raise LogError(f"a message does not match its schema "
                        f"({len(fields)} little-endian float64 fields)")
     table = np.frombuffer(b"".join(p[4:] for p in payloads), dtype="<f8")
     table = table.reshape(len(payloads), len(fields))
@@ -386,19 +388,31 @@ def read_log(path: str | Path, *, stream: bool = False) -> LogData:
     for topic, encoding, schema, payloads, times in by_channel.values():
         t = np.array(times, dtype=np.int64)
         if encoding == "cdr":
-            cols = _decode_cdr(path, topic, schema, payloads)
+            try:
+                cols = _decode_cdr(schema, payloads)
+                if topic == SAMPLE_TOPIC and (None, "time") not in cols:
+                    raise LogError("its schema has no top-level 'time'")
+            except (LogError, UnicodeDecodeError) as err:
+                raise LogError(f"{path}: channel {topic} is not a bbw-mj CDR layout: "
+                               f"{err}") from None
             groups = dict.fromkeys(g for g, _ in cols)
             for g in groups:             # /sample: one array set per group, each with time
                 name = topic if g is None else f"/{g}"
                 sub = {"time": cols[(None, "time")]} if g is not None else {}
                 sub.update({f: c for (gg, f), c in cols.items() if gg == g})
                 parts.setdefault(name, []).append((t, sub))
-        else:
-            msgs = [json.loads(p) for p in payloads]
+        elif encoding == "json":
+            try:
+                msgs = [json.loads(p) for p in payloads]
+            except ValueError as err:
+                raise LogError(f"{path}: a {topic} message is not JSON ({err})") from None
             keys = list(dict.fromkeys(k for m in msgs for k in m))
             cols = {k: np.array([np.nan if m.get(k) is None else m[k] for m in msgs], dtype=float)
                     for k in keys}
             parts.setdefault(topic, []).append((t, cols))
+        else:
+            raise LogError(f"{path}: channel {topic} has message encoding {encoding!r}; "
+                           "bbw-mj logs use cdr and json")
     topics, log_times = {}, {}
     for name, p in parts.items():
         if name == SAMPLE_TOPIC:          # only its groups carry fields

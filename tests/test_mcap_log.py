@@ -285,3 +285,22 @@ def test_controller_terms_of_any_names_and_changing_sets(tmp_path):
         encodings = sorted(ch.message_encoding for ch in make_reader(fh).get_summary()
                            .channels.values() if ch.topic == "/controller")
     assert encodings == ["cdr", "cdr", "json"]
+
+
+@pytest.mark.parametrize("schema, data, words", [
+    (b"string data", b"\x00\x01\x00\x00" + b"\x03\x00\x00\x00ab\x00", "field type 'string'"),
+    (b"float64 time\nfloat64 x", b"\x00\x01\x00\x00" + bytes(8), "does not match its schema"),
+    (b"float64", b"\x00\x01\x00\x00" + bytes(8), "not 'TYPE NAME'"),
+])
+def test_a_foreign_cdr_channel_is_a_clean_error(tmp_path, schema, data, words):
+    from mcap.writer import Writer
+    path = tmp_path / "foreign.mcap"
+    with open(path, "wb") as fh:
+        w = Writer(fh)
+        w.start(profile="", library="other")
+        cid = w.register_channel("/chatter", "cdr", w.register_schema("x/Msg", "ros2msg", schema))
+        w.add_message(cid, 0, data, 0)
+        w.finish()
+    with pytest.raises(LogError, match=words) as info:
+        read_log(path)
+    assert "/chatter" in str(info.value) and str(path) in str(info.value)
