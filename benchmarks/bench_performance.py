@@ -2,7 +2,7 @@
 
 Run: ``python benchmarks/bench_performance.py [--duration 0.3] [--repeat 3] [--memory] [--long]``.
 Prints, side by side in one process, on the reference fast-apply run at the
-default settings (1.25 µs physics step, 10 kHz control):
+default settings (the model's physics step, 10 µs, and 10 kHz control):
 
 (a) the bare compiled model stepped by MuJoCo, no Python callbacks
 (b) with the hydraulic callbacks only (valve held)
