@@ -344,6 +344,8 @@ def _decode_cdr(schema: bytes, payloads: list[bytes]):
 def _merge(parts):
     """One topic's arrays from its channels' (log times, {field: column}), in log-time order;
     a field a channel lacks is NaN there."""
+    if len(parts) == 1 and np.all(np.diff(parts[0][0]) >= 0):
+        return parts[0]          # the usual case: one channel, already in order (no copies)
     names = list(dict.fromkeys(k for _, cols in parts for k in cols))
     times = np.concatenate([t for t, _ in parts])
     cols = {k: np.concatenate([c.get(k, np.full(len(t), np.nan)) for t, c in parts])
@@ -398,9 +400,10 @@ def read_log(path: str | Path, *, stream: bool = False) -> LogData:
             groups = dict.fromkeys(g for g, _ in cols)
             for g in groups:             # /sample: one array set per group, each with time
                 name = topic if g is None else f"/{g}"
-                sub = {"time": cols[(None, "time")]} if g is not None else {}
+                # Each group owns its time arrays (no aliasing between groups).
+                sub = {"time": cols[(None, "time")].copy()} if g is not None else {}
                 sub.update({f: c for (gg, f), c in cols.items() if gg == g})
-                parts.setdefault(name, []).append((t, sub))
+                parts.setdefault(name, []).append((t.copy(), sub))
         elif encoding == "json":
             try:
                 msgs = [json.loads(p) for p in payloads]

@@ -42,7 +42,7 @@ def _warm(seconds: float = 0.0) -> int:
     import controllers.feedback_linearization  # noqa: F401
     from bbw_mj import plant_native
     if plant_native.available():
-        plant_native._compile()
+        plant_native.callbacks()            # compiles them once per process
     time.sleep(seconds)
     return os.getpid()
 
