@@ -17,11 +17,12 @@ import tempfile
 import time
 from pathlib import Path
 
-from bbw_mj.feel_profile import load_feel_profile
-from bbw_mj.mcap_log import CDR_LE, TOPICS, McapSink
-from bbw_mj.params import load_testbed
-from bbw_mj.scenarios import BUILTIN
-from bbw_mj.sim import CHANNELS, simulate
+from bbw_mj.feel.profile import load_feel_profile
+from bbw_mj.logs.mcap import CDR_LE, TOPICS, McapSink
+from bbw_mj.loop.channels import CHANNELS
+from bbw_mj.loop.simulate import simulate
+from bbw_mj.params.scenarios import BUILTIN
+from bbw_mj.params.testbed import load_testbed
 from controllers.feedback_linearization import FeedbackLinearizingController
 
 

@@ -34,13 +34,14 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from bbw_mj.feel_profile import load_feel_profile  # noqa: E402
-from bbw_mj.mcap_log import McapSink  # noqa: E402
-from bbw_mj.model import build_model  # noqa: E402
-from bbw_mj.params import load_testbed  # noqa: E402
-from bbw_mj.plant import HydraulicCylinder, hydraulics_installed  # noqa: E402
-from bbw_mj.scenarios import BUILTIN  # noqa: E402
-from bbw_mj.sim import CHANNELS, simulate  # noqa: E402
+from bbw_mj.feel.profile import load_feel_profile  # noqa: E402
+from bbw_mj.logs.mcap import McapSink  # noqa: E402
+from bbw_mj.loop.channels import CHANNELS
+from bbw_mj.loop.simulate import simulate  # noqa: E402
+from bbw_mj.params.scenarios import BUILTIN  # noqa: E402
+from bbw_mj.params.testbed import load_testbed  # noqa: E402
+from bbw_mj.rig.plant import HydraulicCylinder, hydraulics_installed  # noqa: E402
+from bbw_mj.rig.spec import build_model  # noqa: E402
 from controllers.feedback_linearization import FeedbackLinearizingController  # noqa: E402
 
 
@@ -118,7 +119,8 @@ def long_run(minutes=10.0):
     """10 min simulated (sine force) at a coarse 25 µs step and 1 kHz control, streaming
     to an MCAP log: peak RSS growth and drift of loop gap, pressure bounds and error."""
     import resource
-    from bbw_mj.mcap_log import McapSink
+
+    from bbw_mj.logs.mcap import McapSink
     tb = load_testbed()
     stats = WindowStats(60.0)
     rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0

@@ -29,8 +29,9 @@ import tempfile
 import time
 from pathlib import Path
 
-from bbw_mj.executors import make_executor
-from bbw_mj.sweep import run_sweep, sweep_from_table
+from bbw_mj.studies.executors import make_executor
+from bbw_mj.studies.sweep.definition import sweep_from_table
+from bbw_mj.studies.sweep.runner import run_sweep
 
 
 def _warm(seconds: float = 0.0) -> int:
@@ -38,9 +39,9 @@ def _warm(seconds: float = 0.0) -> int:
     process), then hold the worker (so each worker gets one)."""
     import os
 
-    import bbw_mj.sim  # noqa: F401
+    import bbw_mj.loop.channels  # noqa: F401
     import controllers.feedback_linearization  # noqa: F401
-    from bbw_mj import plant_native
+    from bbw_mj.rig import plant_native
     if plant_native.available():
         plant_native.callbacks()            # compiles them once per process
     time.sleep(seconds)
@@ -113,8 +114,8 @@ def machine_ceiling(repeat: int, n: int = 20_000_000) -> float:
 
 def default_physics_step() -> float:
     """The reference model's physics step, s (what the cases use)."""
-    from bbw_mj.model import build_model
-    from bbw_mj.params import load_testbed
+    from bbw_mj.params.testbed import load_testbed
+    from bbw_mj.rig.spec import build_model
     return float(build_model(load_testbed()).opt.timestep)
 
 

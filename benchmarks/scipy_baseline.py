@@ -20,12 +20,12 @@ import time
 import numpy as np
 from scipy.integrate import solve_ivp
 
-from bbw_mj import hydraulics as hy
-from bbw_mj.feel_profile import load_feel_profile
-from bbw_mj.kinematics import LeverKinematics
-from bbw_mj.params import load_testbed
-from bbw_mj.reference import ReferenceGenerator
-from bbw_mj.scenarios import BUILTIN
+from bbw_mj.feel.profile import load_feel_profile
+from bbw_mj.feel.reference import ReferenceGenerator
+from bbw_mj.params.scenarios import BUILTIN
+from bbw_mj.params.testbed import load_testbed
+from bbw_mj.physics import hydraulics as hy
+from bbw_mj.physics.kinematics import LeverKinematics
 from bbw_mj.signals import Measurement
 from controllers.feedback_linearization import FeedbackLinearizingController
 

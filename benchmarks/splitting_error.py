@@ -33,14 +33,14 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from scipy_baseline import run_scipy  # noqa: E402
 
-from bbw_mj import hydraulics as hy  # noqa: E402
-from bbw_mj.feel_profile import load_feel_profile  # noqa: E402
-from bbw_mj.kinematics import LeverKinematics  # noqa: E402
-from bbw_mj.params import load_testbed  # noqa: E402
-from bbw_mj.reference import ReferenceGenerator  # noqa: E402
-from bbw_mj.scenarios import BUILTIN  # noqa: E402
+from bbw_mj.feel.profile import load_feel_profile  # noqa: E402
+from bbw_mj.feel.reference import ReferenceGenerator  # noqa: E402
+from bbw_mj.loop.simulate import simulate  # noqa: E402
+from bbw_mj.params.scenarios import BUILTIN  # noqa: E402
+from bbw_mj.params.testbed import load_testbed  # noqa: E402
+from bbw_mj.physics import hydraulics as hy  # noqa: E402
+from bbw_mj.physics.kinematics import LeverKinematics  # noqa: E402
 from bbw_mj.signals import Measurement  # noqa: E402
-from bbw_mj.sim import simulate  # noqa: E402
 from controllers.feedback_linearization import FeedbackLinearizingController  # noqa: E402
 
 

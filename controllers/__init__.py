@@ -18,16 +18,19 @@ def make_controller(name: str, model_testbed, period: float, **options):
     ``program=`` (its model_testbed is ignored: it holds no model).
     """
     if name == "feedback-linearization":
-        from .feedback_linearization import (FeedbackLinearizationConfig,
-                                             FeedbackLinearizingController)
+        from controllers.feedback_linearization import (
+            FeedbackLinearizationConfig,
+            FeedbackLinearizingController,
+        )
         return FeedbackLinearizingController(model_testbed, period,
                                              FeedbackLinearizationConfig(**options))
     if name == "pid":
-        from .pid import PidConfig, PidController
+        from controllers.pid import PidController
+        from controllers.pid_tuning import PidConfig
         gains = options.pop("gains", None)
         return PidController(model_testbed, period, PidConfig(**options), gains=gains)
     if name == "open-loop":
-        from .open_loop import OpenLoopValve
+        from controllers.open_loop import OpenLoopValve
         return OpenLoopValve(period, **options)
     from bbw_mj.errors import ParameterError
     raise ParameterError("controller", name, "one of " + ", ".join(CONTROLLERS),

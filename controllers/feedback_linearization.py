@@ -36,22 +36,20 @@ I_lever = I_pedal − m_pad·r2².
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
-
-import dataclasses
 
 import numpy as np
 
 from bbw_mj.errors import ParameterError
-from bbw_mj.filters import DerivativeFilter
-from bbw_mj.hydraulics import bulk_modulus, orifice
-from bbw_mj.kinematics import LeverKinematics
-from bbw_mj.params import Testbed
+from bbw_mj.params.fields import check_fields, option, quantity
+from bbw_mj.params.testbed import Testbed
+from bbw_mj.physics.filters import DerivativeFilter
+from bbw_mj.physics.hydraulics import bulk_modulus, orifice
+from bbw_mj.physics.kinematics import LeverKinematics
 from bbw_mj.signals import Command, Measurement, Reference
-from bbw_mj.tomlio import check_fields, option, quantity
-
-from .base import saturate
+from controllers.base import saturate
 
 
 @dataclass(frozen=True)

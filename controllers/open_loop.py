@@ -19,8 +19,7 @@ from scipy.signal import chirp
 
 from bbw_mj.errors import ParameterError
 from bbw_mj.signals import Command, Measurement, Reference
-
-from .base import saturate
+from controllers.base import saturate
 
 __all__ = ["StepProgram", "ChirpProgram", "SampledProgram", "OpenLoopValve", "as_program"]
 

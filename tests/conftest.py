@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from bbw_mj.params import load_testbed, models_dir
+from bbw_mj.params.testbed import load_testbed, models_dir
 
 
 @pytest.fixture(scope="session")

@@ -6,7 +6,7 @@ import mujoco
 import numpy as np
 from scipy.optimize import least_squares
 
-from bbw_mj.model import RigIndex
+from bbw_mj.rig.accessor import RigIndex
 
 
 def close_loop(model, data, idx: RigIndex, phi: float, guess=(0.0, None)) -> tuple[float, float]:
@@ -31,7 +31,7 @@ def close_loop(model, data, idx: RigIndex, phi: float, guess=(0.0, None)) -> tup
 def random_geometries(n: int, seed: int):
     """n valid random testbeds around the reference (invalid draws are skipped)."""
     from bbw_mj.errors import ParameterError
-    from bbw_mj.params import load_testbed
+    from bbw_mj.params.testbed import load_testbed
 
     base = load_testbed("reference")
     rng = np.random.default_rng(seed)

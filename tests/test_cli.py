@@ -8,7 +8,7 @@ import sys
 import mujoco
 import pytest
 
-from bbw_mj.cli import main
+from bbw_mj.cli.main import main
 
 
 def run_cli(*args):

@@ -11,14 +11,14 @@ import csv
 import numpy as np
 import pytest
 
-from bbw_mj.compare import compare_testbeds, linkage_outline, unique_labels
 from bbw_mj.errors import ParameterError
-from bbw_mj.executors import make_executor
-from bbw_mj.feel_profile import load_feel_profile
-from bbw_mj.kinematics import LeverKinematics
-from bbw_mj.params import load_testbed
-from bbw_mj.scenarios import load_scenario
-from bbw_mj.sweep import linkage_figures
+from bbw_mj.feel.profile import load_feel_profile
+from bbw_mj.params.scenarios import load_scenario
+from bbw_mj.params.testbed import load_testbed
+from bbw_mj.physics.kinematics import LeverKinematics, linkage_figures
+from bbw_mj.plots.compare import linkage_outline
+from bbw_mj.studies.compare import compare_testbeds, unique_labels
+from bbw_mj.studies.executors import make_executor
 
 VARIANTS = ("short-rod-eye", "steep-cylinder", "compact-cylinder")
 
@@ -72,7 +72,7 @@ def test_kinematics_only_comparison(tmp_path, reference_testbed):
 def test_comparison_runs_match_direct_simulations(tmp_path, reference_testbed):
     """The table holds exactly the metrics of the same run made directly; a diverging
     testbed is reported in the table, not raised."""
-    from bbw_mj.sim import simulate
+    from bbw_mj.loop.simulate import simulate
     from controllers import make_controller
     feel, sc = load_feel_profile("conventional"), load_scenario("fast-apply")
     compact = load_testbed("compact-cylinder")
@@ -114,7 +114,7 @@ def test_labels_are_unique(reference_testbed):
 
 
 def test_cli_compare(tmp_path, capsys):
-    from bbw_mj.cli_geometry import main
+    from bbw_mj.cli.main import main
     rc = main(["compare", "reference", "steep-cylinder", "--kinematics-only", "--out",
                str(tmp_path)])
     out = capsys.readouterr().out

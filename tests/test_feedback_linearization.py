@@ -9,16 +9,19 @@ import numpy as np
 import pytest
 from scipy.optimize import least_squares
 
-from bbw_mj import hydraulics as hy
-from bbw_mj.feel_profile import load_feel_profile
-from bbw_mj.kinematics import LeverKinematics
-from bbw_mj.metrics import compute_metrics
-from bbw_mj.presets import ideal, realistic
-from bbw_mj.scenarios import BUILTIN, Scenario
-from bbw_mj.sim import simulate
-from controllers.feedback_linearization import (FeedbackLinearizationConfig,
-                                                FeedbackLinearizingController, observer_gains,
-                                                valve_lag_of)
+from bbw_mj.feel.profile import load_feel_profile
+from bbw_mj.loop.metrics import compute_metrics
+from bbw_mj.loop.simulate import simulate
+from bbw_mj.params.presets import ideal, realistic
+from bbw_mj.params.scenarios import BUILTIN, Scenario
+from bbw_mj.physics import hydraulics as hy
+from bbw_mj.physics.kinematics import LeverKinematics
+from controllers.feedback_linearization import (
+    FeedbackLinearizationConfig,
+    FeedbackLinearizingController,
+    observer_gains,
+    valve_lag_of,
+)
 
 T = 1e-4
 
@@ -165,7 +168,7 @@ def test_without_valve_compensation_realistic_is_poor(reference_testbed, profile
 def test_halving_the_physics_step(reference_testbed, profile):
     """The default step is converged for the closed loop (fast push, first 0.3 s): halving it
     moves the peak tracking error < 5 %, the piston < 1 µm and the pressures < 0.1 bar."""
-    from bbw_mj.model import build_model
+    from bbw_mj.rig.spec import build_model
     dt0 = build_model(reference_testbed).opt.timestep
     runs = [simulate(reference_testbed, profile, BUILTIN["fast-apply"],
                      FeedbackLinearizingController(reference_testbed, T), duration=0.3,

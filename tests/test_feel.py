@@ -1,4 +1,4 @@
-"""The pedal-feel law, eq. (1), and its implicit online solver (bbw_mj.feel)."""
+"""The pedal-feel law, eq. (1), and its implicit online solver (bbw_mj.feel.solver)."""
 
 from __future__ import annotations
 
@@ -7,10 +7,17 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from bbw_mj.feel import (PedalFeel, _kernel, apply_threshold, quasi_static_travel,
-                         release_threshold, simulate_feel, static_curves)
-from bbw_mj.feel_plots import plot_feel_curves
-from bbw_mj.feel_profile import load_feel_profile
+from bbw_mj.feel.profile import load_feel_profile
+from bbw_mj.feel.solver import (
+    PedalFeel,
+    _kernel,
+    apply_threshold,
+    quasi_static_travel,
+    release_threshold,
+    simulate_feel,
+    static_curves,
+)
+from bbw_mj.plots.feel import plot_feel_curves
 
 PROFILES = ["conventional", "firm-short", "soft-long"]
 

@@ -1,4 +1,4 @@
-"""Fitting a table-form feel profile to a measured force/travel CSV (bbw_mj.feel_fit)."""
+"""Fitting a table-form feel profile to a measured force/travel CSV (bbw_mj.feel.fit)."""
 
 from __future__ import annotations
 
@@ -8,11 +8,16 @@ import numpy as np
 import pytest
 
 from bbw_mj.errors import ParameterError
-from bbw_mj.feel import simulate_feel
-from bbw_mj.feel_fit import (CSV_COLUMNS, MIN_ROWS, fit_feel_profile, read_feel_csv,
-                             write_feel_profile_toml)
-from bbw_mj.feel_plots import plot_feel_curves
-from bbw_mj.feel_profile import TableFeelSet, load_feel_profile
+from bbw_mj.feel.fit import (
+    CSV_COLUMNS,
+    MIN_ROWS,
+    fit_feel_profile,
+    read_feel_csv,
+    write_feel_profile_toml,
+)
+from bbw_mj.feel.profile import TableFeelSet, load_feel_profile
+from bbw_mj.feel.solver import simulate_feel
+from bbw_mj.plots.feel import plot_feel_curves
 
 SIM_DT = 1e-4          # s, PedalFeel step generating the data
 SAMPLE_EVERY = 10      # -> 1 kHz CSV

@@ -14,10 +14,17 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from bbw_mj.errors import ParameterError
-from bbw_mj.feel_profile import (FeelProfile, ParametricFeelSet, TableFeelSet,
-                                 builtin_feel_profiles, feel_profile_from_toml_table,
-                                 feel_profile_to_toml_table, load_feel_profile, models_dir,
-                                 write_feel_profile_toml)
+from bbw_mj.feel.profile import (
+    FeelProfile,
+    ParametricFeelSet,
+    TableFeelSet,
+    builtin_feel_profiles,
+    feel_profile_from_toml_table,
+    feel_profile_to_toml_table,
+    load_feel_profile,
+    models_dir,
+    write_feel_profile_toml,
+)
 
 CONV_APPLY = dict(k0=500.0, F_e=6.27, s_e=0.027, d0=40.0, d2=200.0, s_n=0.1, Fc0=12.0, c_fc=0.05)
 CONV_RELEASE = dict(k0=500.0, F_e=6.27, s_e=0.027, d0=30.0, d2=150.0, s_n=0.1, Fc0=0.0,

@@ -9,7 +9,7 @@ import pytest
 from scipy import signal
 
 from bbw_mj.errors import ParameterError
-from bbw_mj.filters import DerivativeFilter, StateVariableFilter, filter_poles
+from bbw_mj.physics.filters import DerivativeFilter, StateVariableFilter, filter_poles
 
 
 def run(filt, u):

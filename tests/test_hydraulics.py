@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from bbw_mj import hydraulics as hy
+from bbw_mj.physics import hydraulics as hy
 
 
 @pytest.fixture(scope="module")

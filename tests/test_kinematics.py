@@ -5,11 +5,11 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 import pytest
-
-from bbw_mj.kinematics import LeverKinematics
-from bbw_mj.model import RigIndex, build_model, reset_to_rest
-
 from rig_helpers import close_loop, random_geometries
+
+from bbw_mj.physics.kinematics import LeverKinematics
+from bbw_mj.rig.accessor import RigIndex, reset_to_rest
+from bbw_mj.rig.spec import build_model
 
 
 def test_reference_figures(reference_testbed):

@@ -17,11 +17,13 @@ import pytest
 from mcap.reader import make_reader
 
 from bbw_mj.errors import SimulationDiverged
-from bbw_mj.feel_profile import load_feel_profile
-from bbw_mj.mcap_log import TOPICS, LogError, McapSink, read_log
-from bbw_mj.run import RunSpec, execute, spec_from_log
-from bbw_mj.scenarios import BUILTIN, Scenario
-from bbw_mj.sim import CHANNELS, simulate
+from bbw_mj.feel.profile import load_feel_profile
+from bbw_mj.logs.mcap import TOPICS, LogError, McapSink, read_log
+from bbw_mj.loop.channels import CHANNELS
+from bbw_mj.loop.simulate import simulate
+from bbw_mj.params.scenarios import BUILTIN, Scenario
+from bbw_mj.runs.execute import execute
+from bbw_mj.runs.spec import RunSpec, spec_from_log
 from controllers.feedback_linearization import FeedbackLinearizingController
 
 
@@ -94,7 +96,7 @@ def test_chunks_cover_at_most_a_tenth_of_a_second(reference_testbed, tmp_path):
 
 
 def test_rerun_from_log_is_bit_identical(reference_testbed, tmp_path):
-    from bbw_mj import presets
+    from bbw_mj.params import presets
     st = presets.realistic(reference_testbed)   # noise, spool and model error: everything matters
     spec = quick_spec(st.plant, duration=0.08, controller_model=st.controller_model,
                       sensors=st.sensors,
@@ -191,7 +193,7 @@ def test_memory_flat_in_run_length(tmp_path):
 
 
 def test_foxglove_layout_refers_to_logged_fields():
-    from bbw_mj.mcap_log import TOPICS
+    from bbw_mj.logs.mcap import TOPICS
     layout = json.loads((Path(__file__).resolve().parents[1] / "docs" / "foxglove-layout.json").read_text())
     paths = [p["value"] for cfg in layout["configById"].values() for p in cfg["paths"]]
     paths += [cfg["xAxisPath"]["value"] for cfg in layout["configById"].values() if "xAxisPath" in cfg]
@@ -204,7 +206,7 @@ def test_foxglove_layout_refers_to_logged_fields():
 def test_same_inputs_same_seed_bit_identical_messages(reference_testbed, tmp_path):
     """Determinism: two runs of one spec give byte-identical messages and attachments
     (only the run's own wall-clock time, in attachment create_time, may differ)."""
-    from bbw_mj import presets
+    from bbw_mj.params import presets
     st = presets.realistic(reference_testbed, seed=7)
     spec = quick_spec(st.plant, duration=0.03, controller_model=st.controller_model,
                       sensors=st.sensors)
@@ -223,7 +225,7 @@ def test_same_inputs_same_seed_bit_identical_messages(reference_testbed, tmp_pat
 
 def test_message_templates_write_what_json_dumps_writes():
     """The sink formats messages from templates; the bytes equal json.dumps's, null for NaN/inf."""
-    from bbw_mj.mcap_log import _json_number, _json_template
+    from bbw_mj.logs.mcap import _json_number, _json_template
     rng = np.random.default_rng(3)
     keys = ("a", "b%c", "é", "x y", 'q"')
     special = [np.nan, np.inf, -np.inf, -0.0, 0.0, 5e-324, 1.7976931348623157e308, 1.0, -2.5]

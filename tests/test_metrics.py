@@ -5,10 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from bbw_mj.feel_profile import load_feel_profile
-from bbw_mj.metrics import compute_metrics, feel_force_residual
-from bbw_mj.scenarios import BUILTIN
-from bbw_mj.sim import simulate
+from bbw_mj.feel.profile import load_feel_profile
+from bbw_mj.loop.metrics import compute_metrics, feel_force_residual
+from bbw_mj.loop.simulate import simulate
+from bbw_mj.params.scenarios import BUILTIN
 from controllers.feedback_linearization import FeedbackLinearizingController
 
 

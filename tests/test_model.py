@@ -6,9 +6,9 @@ import mujoco
 import numpy as np
 import pytest
 
-from bbw_mj.kinematics import LeverKinematics
-from bbw_mj.model import (RigIndex, apply_pad_force, build_model, build_spec, loop_gap,
-                          model_xml, reset_to_rest, rig_xml_path)
+from bbw_mj.physics.kinematics import LeverKinematics
+from bbw_mj.rig.accessor import RigIndex, apply_pad_force, loop_gap, reset_to_rest
+from bbw_mj.rig.spec import build_model, build_spec, model_xml, rig_xml_path
 
 
 @pytest.fixture(scope="module")

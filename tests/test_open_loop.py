@@ -8,14 +8,19 @@ import numpy as np
 import pytest
 
 from bbw_mj.errors import ParameterError
-from bbw_mj.feel_profile import load_feel_profile
-from bbw_mj.scenarios import Scenario
+from bbw_mj.feel.profile import load_feel_profile
+from bbw_mj.loop.simulate import simulate
+from bbw_mj.params.scenarios import Scenario
 from bbw_mj.signals import Measurement, Reference
-from bbw_mj.sim import simulate
 from controllers import CONTROLLERS, make_controller
 from controllers.base import Controller
-from controllers.open_loop import (ChirpProgram, OpenLoopValve, SampledProgram, StepProgram,
-                                   as_program)
+from controllers.open_loop import (
+    ChirpProgram,
+    OpenLoopValve,
+    SampledProgram,
+    StepProgram,
+    as_program,
+)
 
 T = 1e-4
 REF = Reference(0.0, 0.0, (0.0,) * 4, (0.048, 0.0, 0.0, 0.0), "stick")

@@ -18,11 +18,13 @@ import pickle
 import numpy as np
 import pytest
 
-from bbw_mj.executors import InProcessExecutor, make_executor
-from bbw_mj.optimize import Energy, PointObjective, optimize, point_objective
-from bbw_mj.params import load_testbed
-from bbw_mj.sweep import FieldRange, Objective, SweepError, evaluate_case, run_sweep, \
-    sweep_from_table
+from bbw_mj.params.testbed import load_testbed
+from bbw_mj.studies.executors import InProcessExecutor, make_executor
+from bbw_mj.studies.optimize import Energy, PointObjective, optimize, point_objective
+from bbw_mj.studies.sweep.cases import evaluate_case
+from bbw_mj.studies.sweep.definition import FieldRange, SweepError, sweep_from_table
+from bbw_mj.studies.sweep.objective import Objective
+from bbw_mj.studies.sweep.runner import run_sweep
 
 N_GRID = 21
 
@@ -121,10 +123,11 @@ def test_no_feasible_geometry_is_an_error(tmp_path):
 
 def test_cli_optimize(tmp_path, capsys):
     import tomli_w
-    from bbw_mj.cli_geometry import main
+
+    from bbw_mj.cli.main import main
     d = _problem()
     table = d.to_table()
-    from bbw_mj.sweep import _tomlable
+    from bbw_mj.studies.sweep.runner import _tomlable
     (tmp_path / "p.toml").write_text(tomli_w.dumps(_tomlable(table)))
     rc = main(["optimize", str(tmp_path / "p.toml"), "--workers", "0", "--maxiter", "3",
                "--popsize", "5", "--out", str(tmp_path / "o"), "--quiet"])

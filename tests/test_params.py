@@ -8,9 +8,9 @@ import re
 import pytest
 
 from bbw_mj.errors import ParameterError
-from bbw_mj import params
-from bbw_mj.params import load_testbed
-from bbw_mj.tomlio import read_toml, to_toml_table
+from bbw_mj.params import testbed as params
+from bbw_mj.params.testbed import load_testbed
+from bbw_mj.params.toml import read_toml, to_toml_table
 
 
 def write(tmp_path, text, name="bed.toml"):

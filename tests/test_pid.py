@@ -8,16 +8,23 @@ import math
 import numpy as np
 import pytest
 
-from bbw_mj.feel_profile import load_feel_profile
-from bbw_mj.kinematics import LeverKinematics
-from bbw_mj.openloop import run_open_loop
-from bbw_mj.scenarios import BUILTIN, Scenario
+from bbw_mj.feel.profile import load_feel_profile
+from bbw_mj.loop.open_loop import run_open_loop
+from bbw_mj.loop.simulate import simulate
+from bbw_mj.params.scenarios import BUILTIN, Scenario
+from bbw_mj.physics.kinematics import LeverKinematics
+from bbw_mj.physics.linearization import EXTEND, RETRACT, linearize, running_state
 from bbw_mj.signals import Measurement, Reference
-from bbw_mj.sim import simulate
 from controllers import CONTROLLERS, make_controller
 from controllers.base import Controller
-from controllers.pid import (EXTEND, RETRACT, PidConfig, PidController, PidGains, SampledLoop,
-                             controller_state_space, linearize, running_state, tune_pid)
+from controllers.pid import PidController
+from controllers.pid_tuning import (
+    PidConfig,
+    PidGains,
+    SampledLoop,
+    controller_state_space,
+    tune_pid,
+)
 
 T = 1e-4
 

@@ -10,12 +10,12 @@ import numpy as np
 import pytest
 from scipy.optimize import brentq
 
-from bbw_mj import hydraulics as hy
 from bbw_mj.errors import BbwError
-from bbw_mj.kinematics import LeverKinematics
-from bbw_mj.model import build_bench_spec, build_model, build_spec
-from bbw_mj.openloop import run_open_loop
-from bbw_mj.plant import HydraulicCylinder, PlantConfigError, hydraulics_installed
+from bbw_mj.loop.open_loop import run_open_loop
+from bbw_mj.physics import hydraulics as hy
+from bbw_mj.physics.kinematics import LeverKinematics
+from bbw_mj.rig.plant import HydraulicCylinder, PlantConfigError, hydraulics_installed
+from bbw_mj.rig.spec import build_bench_spec, build_model, build_spec
 
 LOAD_MASS = 5.0  # kg on the bench, on top of m_piston
 
@@ -153,7 +153,7 @@ def test_valve_slams_on_the_rig(reference_testbed):
 
 def test_step_halving_open_loop(reference_testbed):
     """Open-loop default step vs half of it: piston within 1 µm, pressures within 0.1 bar."""
-    from bbw_mj.openloop import OPEN_LOOP_STEP
+    from bbw_mj.loop.open_loop import OPEN_LOOP_STEP
     tb = reference_testbed
     dt = OPEN_LOOP_STEP
     valve = lambda t: 0.2 if t < 0.02 else 0.0

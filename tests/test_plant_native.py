@@ -5,11 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from bbw_mj import plant_native
-from bbw_mj.feel_profile import load_feel_profile
-from bbw_mj.presets import realistic
-from bbw_mj.scenarios import BUILTIN
-from bbw_mj.sim import simulate
+from bbw_mj.feel.profile import load_feel_profile
+from bbw_mj.loop.simulate import simulate
+from bbw_mj.params.presets import realistic
+from bbw_mj.params.scenarios import BUILTIN
+from bbw_mj.rig import plant_native
 from controllers.feedback_linearization import FeedbackLinearizingController
 
 pytestmark = pytest.mark.skipif(not plant_native.available(), reason="numba not installed")
@@ -35,8 +35,8 @@ def test_native_equals_python(reference_testbed, monkeypatch, setting):
 
 
 def test_native_not_used_for_air_or_two_plants(reference_testbed):
-    from bbw_mj.plant import HydraulicCylinder
-    from bbw_mj.model import build_model
+    from bbw_mj.rig.plant import HydraulicCylinder
+    from bbw_mj.rig.spec import build_model
     tb_air = reference_testbed.replace(**{"fluid.air_fraction": 0.01})
     assert not plant_native.supports(HydraulicCylinder(build_model(tb_air), tb_air))
     assert plant_native.supports(HydraulicCylinder(build_model(reference_testbed), reference_testbed))

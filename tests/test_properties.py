@@ -15,10 +15,10 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from bbw_mj.errors import BbwError, ParameterError
-from bbw_mj.feel_profile import feel_profile_to_toml_table, load_feel_profile
-from bbw_mj.params import load_testbed
-from bbw_mj.scenarios import load_scenario
-from bbw_mj.tomlio import to_toml_table
+from bbw_mj.feel.profile import feel_profile_to_toml_table, load_feel_profile
+from bbw_mj.params.scenarios import load_scenario
+from bbw_mj.params.testbed import load_testbed
+from bbw_mj.params.toml import to_toml_table
 
 SETTINGS = settings(max_examples=60, deadline=None,
                     suppress_health_check=[HealthCheck.function_scoped_fixture])
@@ -135,7 +135,7 @@ numbers = st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.integers(
        value=numbers)
 def test_run_numeric_flags(tmp_path_factory, flag, value):
     """Every numeric run option, any number: a clean error or a (short) valid run."""
-    from bbw_mj.cli import main
+    from bbw_mj.cli.main import main
     out = tmp_path_factory.mktemp("num")
     args = ["run", flag, repr(value) if isinstance(value, float) else str(value),
             "--no-plots", "--quiet", "--out", str(out)]

@@ -5,14 +5,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from bbw_mj.feel_profile import load_feel_profile
-from bbw_mj.kinematics import LeverKinematics
-from bbw_mj.reference import ReferenceGenerator
-from bbw_mj.scenarios import BUILTIN
+from bbw_mj.feel.profile import load_feel_profile
+from bbw_mj.feel.reference import ReferenceGenerator
+from bbw_mj.params.scenarios import BUILTIN
+from bbw_mj.physics.kinematics import LeverKinematics
 
 
 def run(dt, scenario="fast-apply"):
-    from bbw_mj.params import load_testbed
+    from bbw_mj.params.testbed import load_testbed
     kin = LeverKinematics.from_testbed(load_testbed())
     gen = ReferenceGenerator(load_feel_profile("conventional"), kin, dt)
     sc = BUILTIN[scenario]
@@ -53,7 +53,7 @@ def test_halving_the_control_period():
 
 
 def test_filter_order_needs_jerk():
-    from bbw_mj.params import load_testbed
+    from bbw_mj.params.testbed import load_testbed
     with pytest.raises(ValueError, match="jerk"):
         ReferenceGenerator(load_feel_profile("conventional"),
                            LeverKinematics.from_testbed(load_testbed()), 1e-4, filter_order=3)

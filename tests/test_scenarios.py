@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from bbw_mj.errors import ParameterError
-from bbw_mj.scenarios import BUILTIN, load_scenario
+from bbw_mj.params.scenarios import BUILTIN, load_scenario
 
 
 def test_fast_apply_shape():
@@ -91,7 +91,7 @@ def test_unknown_name():
 
 def test_scalar_fast_path_equals_the_vector_form():
     """force_at (plain floats, used by the loop) is force() at every time, breakpoints too."""
-    from bbw_mj.scenarios import Scenario
+    from bbw_mj.params.scenarios import Scenario
     trace = Scenario("trace", 1.0, "trace", (0.0, 0.1, 0.5, 1.0), (0.0, 100.0, -20.0, 5.0))
     for sc in [*BUILTIN.values(), trace]:
         t = np.concatenate([np.linspace(-0.1, sc.duration + 0.1, 4001), sc.times])

@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from bbw_mj.errors import ParameterError
-from bbw_mj.sensors import SensorConfig, Sensors
+from bbw_mj.params.sensors import SensorConfig
+from bbw_mj.rig.sensors import Sensors
 
 
 def test_ideal_is_exact():

@@ -8,10 +8,11 @@ import numpy as np
 import pytest
 
 from bbw_mj.errors import ParameterError, SimulationDiverged
-from bbw_mj.feel_profile import load_feel_profile
-from bbw_mj.scenarios import BUILTIN
+from bbw_mj.feel.profile import load_feel_profile
+from bbw_mj.loop.simulate import simulate
+from bbw_mj.loop.timing import LoopTiming
+from bbw_mj.params.scenarios import BUILTIN
 from bbw_mj.signals import Command
-from bbw_mj.sim import LoopTiming, simulate
 
 
 class Recorder:
@@ -96,7 +97,7 @@ def test_mujoco_reset_is_a_divergence(reference_testbed, profile):
 
     (The hydraulics themselves stay finite even with a 100 µs physics step and
     bang-bang valve commands: the implicit pressure update is unconditionally stable.)"""
-    from bbw_mj.scenarios import Scenario
+    from bbw_mj.params.scenarios import Scenario
     absurd = Scenario("absurd", 0.05, "ramps", (0.0, 0.01, 0.02), (0.0, 0.0, 1e18))
     with pytest.raises(SimulationDiverged) as info:
         simulate(reference_testbed, profile, absurd, Scripted(1e-4, lambda t: 0.0), duration=0.05)

@@ -23,10 +23,18 @@ import numpy as np
 import pytest
 
 from bbw_mj.errors import BbwError, ParameterError
-from bbw_mj.executors import ExecutorError, InProcessExecutor, make_executor
-from bbw_mj.sweep import (FieldRange, Objective, SweepError, check_case, evaluate_case,
-                          load_sweep, quasi_static_metrics, quasi_static_profile, read_record,
-                          run_sweep, sweep_from_table)
+from bbw_mj.studies.executors import ExecutorError, InProcessExecutor, make_executor
+from bbw_mj.studies.sweep.cases import check_case, evaluate_case
+from bbw_mj.studies.sweep.definition import (
+    FieldRange,
+    SweepError,
+    load_sweep,
+    sweep_from_table,
+)
+from bbw_mj.studies.sweep.objective import Objective
+from bbw_mj.studies.sweep.quasi_static import quasi_static_metrics, quasi_static_profile
+from bbw_mj.studies.sweep.records import read_record
+from bbw_mj.studies.sweep.runner import run_sweep
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -177,9 +185,9 @@ def test_impossible_geometries_are_invalid_with_reason(grid_file):
 
 def test_quasi_static_valve_and_pressures_are_consistent(reference_testbed):
     """The closed-form steady valve inverse really satisfies eq. (7) and the force balance."""
-    from bbw_mj.feel_profile import load_feel_profile
-    from bbw_mj.hydraulics import valve_flows
-    from bbw_mj.scenarios import load_scenario
+    from bbw_mj.feel.profile import load_feel_profile
+    from bbw_mj.params.scenarios import load_scenario
+    from bbw_mj.physics.hydraulics import valve_flows
     tb = reference_testbed.replace(**{"valve.p_transition": 1.0})   # turbulent lands
     q = quasi_static_profile(tb, load_feel_profile("conventional"), load_scenario("fast-apply"),
                              duration=2.7)
@@ -195,9 +203,9 @@ def test_quasi_static_valve_and_pressures_are_consistent(reference_testbed):
 
 def test_quasi_static_agrees_with_the_closed_loop(reference_testbed):
     """Peak p1, flow and |U| of the sizing model against the simulation (fast-apply, 0.3 s)."""
-    from bbw_mj.feel_profile import load_feel_profile
-    from bbw_mj.scenarios import load_scenario
-    from bbw_mj.sim import simulate
+    from bbw_mj.feel.profile import load_feel_profile
+    from bbw_mj.loop.simulate import simulate
+    from bbw_mj.params.scenarios import load_scenario
     from controllers import make_controller
     feel, sc = load_feel_profile("conventional"), load_scenario("fast-apply")
     qs = quasi_static_metrics(reference_testbed, feel, sc, duration=0.3)
@@ -318,8 +326,9 @@ def test_killed_sweep_resumes_to_the_same_table(serial_sweep, grid_file, tmp_pat
     """SIGKILL the whole process group of a running sweep, start it again, compare."""
     _, serial_csv = serial_sweep
     out = tmp_path / "out"
-    code = ("import sys; from bbw_mj.sweep import load_sweep, run_sweep; "
-            "from bbw_mj.executors import make_executor; "
+    code = ("import sys; from bbw_mj.studies.sweep.definition import load_sweep; "
+            "from bbw_mj.studies.sweep.runner import run_sweep; "
+            "from bbw_mj.studies.executors import make_executor; "
             "run_sweep(load_sweep(sys.argv[1]), sys.argv[2], make_executor(2), plots=False)")
     proc = subprocess.Popen([sys.executable, "-c", code, str(grid_file), str(out)],
                             cwd=REPO, start_new_session=True, stdout=subprocess.DEVNULL,
@@ -363,7 +372,7 @@ def test_existing_dask_scheduler_by_address(tmp_path, grid_file):
 
 
 def test_per_case_logs(tmp_path, grid_file):
-    from bbw_mj.mcap_log import read_log
+    from bbw_mj.logs.mcap import read_log
     d = dataclasses.replace(load_sweep(grid_file), duration=0.03,
                             fields=(FieldRange("geometry.r1", 0.06, 0.07, values=(0.06, 0.07)),))
     first = run_sweep(d, tmp_path, InProcessExecutor(), plots=False)     # no logs yet
@@ -455,7 +464,7 @@ def test_unreachable_scheduler_is_one_error():
 
 
 def test_cli_sweep(tmp_path, grid_file, capsys):
-    from bbw_mj.cli_geometry import main
+    from bbw_mj.cli.main import main
     rc = main(["sweep", str(grid_file), "--model", "quasi-static", "--workers", "0",
                "--out", str(tmp_path), "--quiet"])
     out = capsys.readouterr().out

@@ -1,0 +1,425 @@
+"""MCAP logs of runs: a streaming writer (a loop sink) and a reader into numpy arrays.
+
+Layout (docs/logs.md):
+
+* ``/sample``: one message per control sample, log_time = publish_time =
+  simulation time in ns, encoded as CDR with a ``ros2msg`` schema
+  (``bbw_mj/Sample``: ``time`` in s, then one nested message per group of the
+  loop's channels, ``TOPICS``), the unit of every field in the schema's
+  comments; Foxglove decodes and plots it natively
+  (``/sample.piston.piston_position``);
+* ``/controller``: the controller's named internal terms, CDR with a schema
+  made from the first sample's names (JSON for names ROS does not allow);
+* ``/events``: run start, MuJoCo warnings and the final status with its
+  diagnostic message (``ok``, ``diverged``, ``interrupted``, ``error``), JSON;
+* attachments: ``model.xml`` (compiled MJCF of the run), ``params.toml``
+  (the complete resolved parameter set), ``scenario.toml``;
+* metadata ``run``: bbw-mj, mujoco, numpy, Python versions, git commit, seed,
+  command line;
+* zstd chunks of about 0.05 s of simulated time, so a killed run loses little;
+  the file is finished (summary, CRCs) on every normal end, on Ctrl-C and on an
+  error such as a divergence.
+
+CDR carries NaN and infinities as they are.  The reader also reads the
+earlier layout (one JSON message per group topic, non-finite numbers as null).
+"""
+
+from __future__ import annotations
+
+import json
+import platform
+import re
+import struct
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from bbw_mj.errors import BbwError
+
+#: Group → channels of ``bbw_mj.sim.CHANNELS`` it carries: the nested messages of a
+#: ``/sample`` message (and, in the earlier layout, one topic each).
+TOPICS = {
+    "/driver": ("driver_force", "pad_force", "pad_force_measured"),
+    "/pedal": ("pedal_angle", "pedal_angle_measured", "pedal_travel"),
+    "/feel": ("travel_feel", "travel_feel_velocity", "travel_ref", "travel_ref_velocity",
+              "travel_ref_acceleration", "travel_ref_jerk", "feel_phase"),
+    "/piston": ("piston_position_ref", "piston_velocity_ref", "piston_acceleration_ref",
+                "piston_jerk_ref", "piston_position", "piston_velocity", "tracking_error"),
+    "/hydraulics": ("p1", "p2", "p1_measured", "p2_measured", "flow_1", "flow_2",
+                    "piston_force", "seal_friction"),
+    "/valve": ("valve_command", "valve_command_unsaturated", "valve_opening"),
+    "/diagnostics": ("loop_gap",),
+}
+SIM_TIME_PER_CHUNK = 0.05  # s of simulated time per zstd chunk (a kill loses at most this)
+SAMPLE_TOPIC = "/sample"
+#: CDR encapsulation header: plain CDR, little endian (what ROS 2 writes).
+CDR_LE = b"\x00\x01\x00\x00"
+#: Field names a ros2msg schema allows (lower case, no double or trailing underscore).
+ROS_FIELD_NAME = re.compile(r"^(?!.*__)(?!.*_$)[a-z][a-z0-9_]*$")
+_MSG_RULE = "=" * 80
+
+
+class LogError(BbwError):
+    """A file is not a readable bbw-mj MCAP log."""
+
+
+def _json_number(x: float) -> str:
+    """``x`` as json.dumps writes a float, non-finite as null (x - x is 0 only if finite)."""
+    return float.__repr__(x) if x - x == 0.0 else "null"
+
+
+def _json_template(keys) -> str:
+    """``'{"time": %s, "k1": %s, ...}'``: the layout json.dumps gives the same keys."""
+    keys = (json.dumps(k).replace("%", "%%") for k in ("time", *keys))
+    return "{" + ", ".join(f"{k}: %s" for k in keys) + "}"
+
+
+def _group_type(topic: str) -> str:
+    """'/hydraulics' → 'bbw_mj/Hydraulics' (the nested message type of a group)."""
+    return "bbw_mj/" + topic.strip("/").capitalize()
+
+
+def sample_schema(units: dict) -> str:
+    """The ros2msg definition of ``bbw_mj/Sample``: time, then one nested message per group."""
+    lines = ["# One control sample of a bbw-mj run (SI units).", "float64 time  # s, simulation time"]
+    lines += [f"{_group_type(t)} {t.strip('/')}" for t in TOPICS]
+    for topic, fields in TOPICS.items():
+        lines += [_MSG_RULE, f"MSG: {_group_type(topic)}"]
+        lines += [f"float64 {f}  # {units.get(f, '')}".rstrip() for f in fields]
+    return "\n".join(lines) + "\n"
+
+
+def flat_schema(name: str, fields) -> str:
+    """A ros2msg definition of ``time`` and float64 ``fields`` (the controller's terms)."""
+    lines = [f"# {name}: controller internals, SI units", "float64 time  # s, simulation time"]
+    return "\n".join(lines + [f"float64 {f}" for f in fields]) + "\n"
+
+
+def schema_fields(text: str) -> list[tuple[str | None, str]]:
+    """(group, field) of every float64 of one of these ros2msg definitions, in wire order.
+
+    Only the layout this module writes: float64 fields, and nested message
+    fields of types defined in the ``MSG:`` sections (group None: top level).
+    """
+    sections, current = {None: []}, None
+    for raw in text.splitlines():
+        line = raw.split("#", 1)[0].strip()
+        if not line:
+            continue
+        if line.startswith("MSG:"):
+            current = line[4:].strip()
+            sections[current] = []
+        elif not line.startswith("==="):
+            words = line.split()
+            if len(words) < 2:
+                raise LogError(f"schema line {raw!r} is not 'TYPE NAME'")
+            sections[current].append((words[0], words[1]))
+    out = []
+    for kind, name in sections[None]:
+        if kind == "float64":
+            out.append((None, name))
+        elif kind in sections:
+            out += [(name, f) for k, f in sections[kind] if k == "float64"]
+        else:
+            raise LogError(f"schema field type {kind!r} is not one this reader knows")
+    return out
+
+
+def git_commit(repo: Path | None = None) -> str:
+    """The checkout's commit (with '+dirty' if modified), or '' when unknown."""
+    repo = repo or Path(__file__).resolve().parents[2]
+    try:
+        sha = subprocess.run(["git", "-C", str(repo), "rev-parse", "HEAD"], capture_output=True,
+                             text=True, timeout=5).stdout.strip()
+        dirty = subprocess.run(["git", "-C", str(repo), "status", "--porcelain", "--untracked-files=no"],
+                               capture_output=True, text=True, timeout=5).stdout.strip()
+        return sha + ("+dirty" if sha and dirty else "")
+    except (OSError, subprocess.SubprocessError):
+        return ""
+
+
+def provenance(seed: int | None = None, argv=None) -> dict[str, str]:
+    """Versions, commit, seed and command line, as MCAP metadata (strings)."""
+    import mujoco
+
+    from bbw_mj import __version__
+    return {"bbw_mj": __version__, "mujoco": mujoco.__version__, "numpy": np.__version__,
+            "python": platform.python_version(), "git_commit": git_commit(),
+            "seed": "" if seed is None else str(seed),
+            "command_line": " ".join(sys.argv if argv is None else argv)}
+
+
+class McapSink:
+    """Streams a run into an MCAP file (a :class:`bbw_mj.sim.Sink`)."""
+
+    def __init__(self, path: str | Path, *, units: dict, attachments: dict[str, tuple[str, bytes]],
+                 metadata: dict[str, str]):
+        self.path = Path(path)
+        self.units = units
+        self.attachments = attachments
+        self.metadata = metadata
+        self._writer = None
+        self._file = None
+        self._warned: dict[str, int] = {}
+
+    def start(self, info: dict) -> None:
+        from mcap.writer import CompressionType, Writer
+        n_fields = 1 + sum(len(v) for v in TOPICS.values())
+        per_sample = 8 * n_fields + 8 * 24 + 120  # bytes: sample, controller terms, records
+        chunk = int(max(32 * 1024, SIM_TIME_PER_CHUNK / info["control_period"] * per_sample))
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._file = open(self.path, "wb")
+        w = self._writer = Writer(self._file, chunk_size=chunk, compression=CompressionType.ZSTD,
+                                  enable_crcs=True, enable_data_crcs=True)
+        w.start(profile="", library="bbw-mj")
+        sid = w.register_schema("bbw_mj/Sample", "ros2msg", sample_schema(self.units).encode())
+        self._sample_channel = w.register_channel(SAMPLE_TOPIC, "cdr", sid)
+        self._sample_fields = [f for fields in TOPICS.values() for f in fields]
+        self._sample_struct = struct.Struct(f"<{n_fields}d")
+        self._ctrl_channels = {}
+        sid = w.register_schema("bbw_mj.event", "jsonschema", json.dumps(
+            {"title": "bbw_mj.event", "type": "object",
+             "properties": {"time": {"type": "number"}, "kind": {"type": "string"},
+                            "message": {"type": "string"}}}).encode())
+        self._event_channel = w.register_channel("/events", "json", sid)
+        now = time.time_ns()
+        for name, (media, data) in self.attachments.items():
+            w.add_attachment(create_time=now, log_time=0, name=name, media_type=media, data=data)
+        w.add_metadata("run", dict(self.metadata))
+        w.add_metadata("info", {k: str(v) for k, v in info.items()})
+        self._event(0.0, "start", f"run of {info.get('duration', 0):g} s started")
+        self._last_time = 0.0
+
+    def _controller_channel(self, keys: tuple):
+        """(channel id, struct or None, JSON template or None) for one set of term names.
+
+        CDR when every name is a valid ros2msg field name, JSON otherwise; a new
+        set of names (a controller whose terms change) gets a channel of its own.
+        """
+        w = self._writer
+        if keys and "time" not in keys and all(ROS_FIELD_NAME.match(k) for k in keys):
+            name = "bbw_mj/ControllerTerms"
+            sid = w.register_schema(name, "ros2msg", flat_schema(name, keys).encode())
+            cid = w.register_channel("/controller", "cdr", sid)
+            entry = (cid, struct.Struct(f"<{1 + len(keys)}d"), None)
+        else:
+            sid = w.register_schema("bbw_mj.controller", "jsonschema", json.dumps(
+                {"title": "bbw_mj.controller", "type": "object",
+                 "description": "controller internals, SI units; fields depend on the controller",
+                 "additionalProperties": {"type": ["number", "null"]}}).encode())
+            cid = w.register_channel("/controller", "json", sid)
+            entry = (cid, None, _json_template(keys))
+        self._ctrl_channels[keys] = entry
+        return entry
+
+    def _event(self, t: float, kind: str, message: str) -> None:
+        ns = int(round(t * 1e9))
+        self._writer.add_message(self._event_channel, ns, json.dumps(
+            {"time": t, "kind": kind, "message": message}).encode(), ns)
+
+    def sample(self, index: int, values: dict, terms: dict) -> None:
+        t = values["time"]
+        ns = int(round(t * 1e9))
+        add = self._writer.add_message
+        add(self._sample_channel, ns,
+            CDR_LE + self._sample_struct.pack(t, *[values[f] for f in self._sample_fields]), ns)
+        keys = tuple(terms)
+        cid, packer, template = self._ctrl_channels.get(keys) or self._controller_channel(keys)
+        if packer is not None:
+            data = CDR_LE + packer.pack(t, *map(float, terms.values()))
+        else:
+            data = (template % (_json_number(t),
+                                *[_json_number(float(v)) for v in terms.values()])).encode()
+        add(cid, ns, data, ns)
+        self._last_time = t
+
+    def warning(self, t: float, text: str) -> None:
+        """Record a MuJoCo (or other) warning as an event."""
+        if self._writer is not None:
+            self._event(t, "warning", text)
+
+    def finish(self, status: str, message: str = "") -> None:
+        if self._writer is None:
+            return
+        try:
+            self._event(self._last_time, status, message or status)
+            self._writer.finish()
+        finally:
+            self._file.close()
+            self._writer = None
+
+
+# -- reading ---------------------------------------------------------------------
+
+@dataclass
+class LogData:
+    """A log read back: arrays by topic and field, plus attachments and metadata."""
+
+    path: Path
+    topics: dict[str, dict[str, np.ndarray]]
+    log_time_ns: dict[str, np.ndarray]
+    attachments: dict[str, bytes]
+    metadata: dict[str, dict[str, str]]
+    events: list[dict] = field(default_factory=list)
+
+    def channels(self) -> dict[str, np.ndarray]:
+        """The loop's channels by name (as in ``SimResult.channels``)."""
+        out = {}
+        for topic, fields in self.topics.items():
+            if topic == "/controller":
+                continue
+            for name, arr in fields.items():
+                out[name] = arr
+        return out
+
+    @property
+    def controller_terms(self) -> dict[str, np.ndarray]:
+        return self.topics.get("/controller", {})
+
+    @property
+    def status(self) -> str:
+        ends = [e for e in self.events if e["kind"] not in ("start", "warning")]
+        return ends[-1]["kind"] if ends else "unfinished"
+
+    @property
+    def params_toml(self) -> str:
+        return self.attachments.get("params.toml", b"").decode()
+
+    def to_pandas(self):
+        """One DataFrame of all channels, indexed by time (needs pandas)."""
+        import pandas as pd
+        return pd.DataFrame(self.channels()).set_index("time")
+
+
+def _records(path: Path, stream: bool):
+    """Yield ('message', (topic, encoding, schema text), message), ('attachment', name,
+    data) and ('metadata', name, dict); ``stream`` reads record by record (a killed run)."""
+    from mcap.reader import make_reader
+    from mcap.records import Attachment, Channel, Message, Metadata, Schema
+    from mcap.stream_reader import StreamReader
+    f = open(path, "rb")
+    try:
+        if not stream:
+            reader = make_reader(f, validate_crcs=True)
+            for schema, channel, message in reader.iter_messages():
+                yield "message", (channel.id, channel.topic, channel.message_encoding,
+                                  schema.data if schema else b""), message
+            for att in reader.iter_attachments():
+                yield "attachment", att.name, att.data
+            for md in reader.iter_metadata():
+                yield "metadata", md.name, md.metadata
+            return
+        schemas, channels = {}, {}
+        for record in StreamReader(f, skip_magic=False, emit_chunks=False, validate_crcs=True).records:
+            if isinstance(record, Schema):
+                schemas[record.id] = record.data
+            elif isinstance(record, Channel):
+                channels[record.id] = (record.id, record.topic, record.message_encoding,
+                                       schemas.get(record.schema_id, b""))
+            elif isinstance(record, Message):
+                yield "message", channels[record.channel_id], record
+            elif isinstance(record, Attachment):
+                yield "attachment", record.name, record.data
+            elif isinstance(record, Metadata):
+                yield "metadata", record.name, record.metadata
+    finally:
+        f.close()
+
+
+def _decode_cdr(schema: bytes, payloads: list[bytes]):
+    """{(group, field): column} of a channel's CDR messages (float64 fields only)."""
+    fields = schema_fields(schema.decode())
+    size = 4 + 8 * len(fields)
+    if any(len(p) != size or p[:4] != CDR_LE for p in payloads):
+        raise LogError(f"a message does not match its schema "
+                       f"({len(fields)} little-endian float64 fields)")
+    table = np.frombuffer(b"".join(p[4:] for p in payloads), dtype="<f8")
+    table = table.reshape(len(payloads), len(fields))
+    return {key: table[:, j].copy() for j, key in enumerate(fields)}
+
+
+def _merge(parts):
+    """One topic's arrays from its channels' (log times, {field: column}), in log-time order;
+    a field a channel lacks is NaN there."""
+    if len(parts) == 1 and np.all(np.diff(parts[0][0]) >= 0):
+        return parts[0]          # the usual case: one channel, already in order (no copies)
+    names = list(dict.fromkeys(k for _, cols in parts for k in cols))
+    times = np.concatenate([t for t, _ in parts])
+    cols = {k: np.concatenate([c.get(k, np.full(len(t), np.nan)) for t, c in parts])
+            for k in names}
+    order = np.argsort(times, kind="stable")
+    return times[order], {k: v[order] for k, v in cols.items()}
+
+
+def read_log(path: str | Path, *, stream: bool = False) -> LogData:
+    """Read a log into arrays. ``stream=True`` reads a truncated file (a killed run)
+    record by record up to its last complete chunk."""
+    path = Path(path)
+    if not path.exists():
+        raise LogError(f"{path}: no such file")
+    with open(path, "rb") as fh:
+        if fh.read(8) != b"\x89MCAP0\r\n":
+            raise LogError(f"{path}: not an MCAP file (bad magic)")
+    by_channel: dict[int, tuple] = {}          # id → (topic, encoding, schema, payloads, times)
+    attachments, metadata = {}, {}
+    events = []
+    try:
+        for kind, name, payload in _records(path, stream):
+            if kind == "message":
+                cid, topic, encoding, schema = name
+                if topic == "/events":
+                    events.append(json.loads(payload.data))
+                    continue
+                entry = by_channel.setdefault(cid, (topic, encoding, schema, [], []))
+                entry[3].append(payload.data)
+                entry[4].append(payload.log_time)
+            elif kind == "attachment":
+                attachments[name] = bytes(payload)
+            else:
+                metadata[name] = dict(payload)
+    except LogError:
+        raise
+    except Exception as err:  # truncated or corrupt file: keep what was read in stream mode
+        if not stream:
+            raise LogError(f"{path}: unreadable MCAP ({type(err).__name__}: {err}); "
+                           "a killed run can be read with stream=True") from None
+    parts: dict[str, list] = {}
+    for topic, encoding, schema, payloads, times in by_channel.values():
+        t = np.array(times, dtype=np.int64)
+        if encoding == "cdr":
+            try:
+                cols = _decode_cdr(schema, payloads)
+                if topic == SAMPLE_TOPIC and (None, "time") not in cols:
+                    raise LogError("its schema has no top-level 'time'")
+            except (LogError, UnicodeDecodeError) as err:
+                raise LogError(f"{path}: channel {topic} is not a bbw-mj CDR layout: "
+                               f"{err}") from None
+            groups = dict.fromkeys(g for g, _ in cols)
+            for g in groups:             # /sample: one array set per group, each with time
+                name = topic if g is None else f"/{g}"
+                # Each group owns its time arrays (no aliasing between groups).
+                sub = {"time": cols[(None, "time")].copy()} if g is not None else {}
+                sub.update({f: c for (gg, f), c in cols.items() if gg == g})
+                parts.setdefault(name, []).append((t.copy(), sub))
+        elif encoding == "json":
+            try:
+                msgs = [json.loads(p) for p in payloads]
+            except ValueError as err:
+                raise LogError(f"{path}: a {topic} message is not JSON ({err})") from None
+            keys = list(dict.fromkeys(k for m in msgs for k in m))
+            cols = {k: np.array([np.nan if m.get(k) is None else m[k] for m in msgs], dtype=float)
+                    for k in keys}
+            parts.setdefault(topic, []).append((t, cols))
+        else:
+            raise LogError(f"{path}: channel {topic} has message encoding {encoding!r}; "
+                           "bbw-mj logs use cdr and json")
+    topics, log_times = {}, {}
+    for name, p in parts.items():
+        if name == SAMPLE_TOPIC:          # only its groups carry fields
+            continue
+        log_times[name], topics[name] = _merge(p)
+    return LogData(path, topics, log_times, attachments, metadata, events)

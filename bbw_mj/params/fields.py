@@ -1,0 +1,95 @@
+"""Frozen SI parameter dataclasses: field declarations, range checks, TOML I/O.
+
+A parameter dataclass declares each field with :func:`quantity` (a number with a
+unit, a one-line meaning and an allowed range) or :func:`option` (a bool, str or
+int).  :func:`check_fields` (called from ``__post_init__``) enforces the ranges;
+:func:`from_toml_table` builds a dataclass from a parsed TOML table and reports
+missing, unknown and wrongly typed fields by name; :func:`to_toml_table` is its
+exact inverse, used to attach the resolved parameters to every log.
+
+Parameter files are data only: they are parsed with :mod:`tomllib` and nothing
+in them is imported or executed.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import typing
+from typing import Any, TypeVar
+
+from bbw_mj.errors import ParameterError
+
+T = TypeVar("T")
+
+
+_MISSING = dataclasses.MISSING
+
+
+def quantity(unit: str, doc: str, *, default: float | object = _MISSING,
+             gt: float | None = None, ge: float | None = None,
+             lt: float | None = None, le: float | None = None) -> Any:
+    """A float field with SI unit, meaning and allowed (open/closed) bounds."""
+    meta = {"unit": unit, "doc": doc, "gt": gt, "ge": ge, "lt": lt, "le": le}
+    return dataclasses.field(default=default, metadata=meta)
+
+
+def option(doc: str, *, default: object = _MISSING,
+           choices: tuple | None = None, ge: int | None = None,
+           le: int | None = None) -> Any:
+    """A non-physical field (bool, int, str) with its meaning and choices."""
+    meta = {"unit": "", "doc": doc, "choices": choices, "gt": None, "ge": ge,
+            "lt": None, "le": le}
+    return dataclasses.field(default=default, metadata=meta)
+
+
+def allowed_text(meta: dict) -> str:
+    """Human-readable allowed range of a field, e.g. '0 < x <= 1 m'."""
+    if meta.get("choices"):
+        return "one of " + ", ".join(repr(c) for c in meta["choices"])
+    lo = hi = ""
+    if meta.get("gt") is not None:
+        lo = f"{meta['gt']:g} < "
+    elif meta.get("ge") is not None:
+        lo = f"{meta['ge']:g} <= "
+    if meta.get("lt") is not None:
+        hi = f" < {meta['lt']:g}"
+    elif meta.get("le") is not None:
+        hi = f" <= {meta['le']:g}"
+    unit = f" {meta['unit']}" if meta.get("unit") else ""
+    if not lo and not hi:
+        return f"any finite value{unit}"
+    return f"{lo}x{hi}{unit}"
+
+
+def check_fields(obj: object) -> None:
+    """Raise ParameterError for the first field outside its declared range."""
+    for f in dataclasses.fields(obj):
+        value = getattr(obj, f.name)
+        meta = f.metadata
+        if not meta:
+            continue
+        if meta.get("choices") and value not in meta["choices"]:
+            raise ParameterError(f.name, value, allowed_text(meta))
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            continue
+        bad = (not math.isfinite(value)
+               or (meta.get("gt") is not None and not value > meta["gt"])
+               or (meta.get("ge") is not None and not value >= meta["ge"])
+               or (meta.get("lt") is not None and not value < meta["lt"])
+               or (meta.get("le") is not None and not value <= meta["le"]))
+        if bad:
+            raise ParameterError(f.name, value, allowed_text(meta))
+
+
+def describe(cls: type) -> list[tuple[str, str, str, str]]:
+    """(field path, unit, allowed range, meaning) of every field, for docs."""
+    rows = []
+    hints = typing.get_type_hints(cls)
+    for f in dataclasses.fields(cls):
+        if dataclasses.is_dataclass(hints[f.name]):
+            rows += [(f"{f.name}.{p}", u, a, d) for p, u, a, d in describe(hints[f.name])]
+        else:
+            rows.append((f.name, f.metadata.get("unit", ""),
+                         allowed_text(f.metadata), f.metadata.get("doc", "")))
+    return rows

@@ -1,0 +1,204 @@
+"""Driver force scenarios on the pad: built-ins, TOML definitions and CSV replays.
+
+A scenario is a force history F_p(t) in N over [0, duration] s.  Built-ins
+(``shared/reference-testbed.md``): raised-cosine ramps between breakpoints.
+"""
+
+from __future__ import annotations
+
+import bisect
+import csv
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from bbw_mj.errors import ParameterError
+from bbw_mj.params.toml import read_toml
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """Driver force F_p(t): piecewise raised-cosine ramps, a sine, or a sampled trace."""
+
+    name: str
+    duration: float                       #: s
+    kind: str                             #: 'ramps' | 'sine' | 'trace'
+    times: tuple = ()                     #: s, breakpoints (ramps) or samples (trace)
+    forces: tuple = ()                    #: N, at those times
+    sine: tuple = ()                      #: (mean N, amplitude N, frequency Hz, start s)
+    description: str = ""
+    source: str = ""                      #: file it was read from, if any
+
+    def force(self, t):
+        """F_p at time(s) t, N (0 before the first and held after the last breakpoint)."""
+        t = np.asarray(t, dtype=float)
+        if self.kind == "sine":
+            mean, amp, freq, start = self.sine
+            ramp = np.clip((t - start) / max(1e-9, 1.0 / freq), 0.0, 1.0)
+            shaped = 0.5 - 0.5 * np.cos(np.pi * ramp)  # fade in over one period
+            return np.where(t < start, 0.0,
+                            shaped * mean + shaped * amp * np.sin(2 * np.pi * freq * (t - start)))
+        ts, fs = np.asarray(self.times), np.asarray(self.forces)
+        if self.kind == "trace":
+            return np.interp(t, ts, fs)
+        i = np.clip(np.searchsorted(ts, t, side="right") - 1, 0, len(ts) - 2)
+        t0, t1 = ts[i], ts[i + 1]
+        x = np.clip((t - t0) / np.where(t1 > t0, t1 - t0, 1.0), 0.0, 1.0)
+        out = fs[i] + (fs[i + 1] - fs[i]) * (0.5 - 0.5 * np.cos(np.pi * x))
+        out = np.where(t <= ts[0], fs[0], out)
+        return np.where(t >= ts[-1], fs[-1], out)
+
+    def force_at(self, t: float) -> float:
+        """Scalar F_p(t), N: :meth:`force` in plain floats (the loop calls it twice a period)."""
+        t = float(t)
+        if self.kind == "sine":
+            mean, amp, freq, start = self.sine
+            if t < start:
+                return 0.0
+            ramp = min(max((t - start) / max(1e-9, 1.0 / freq), 0.0), 1.0)
+            shaped = 0.5 - 0.5 * math.cos(math.pi * ramp)
+            return shaped * mean + shaped * amp * math.sin(2 * math.pi * freq * (t - start))
+        ts, fs = self.times, self.forces
+        if t <= ts[0]:
+            return float(fs[0])
+        if t >= ts[-1]:
+            return float(fs[-1])
+        i = bisect.bisect_right(ts, t) - 1           # ts[i] <= t < ts[i + 1]
+        t0, t1, f0, f1 = ts[i], ts[i + 1], fs[i], fs[i + 1]
+        x = (t - t0) / (t1 - t0)
+        if self.kind == "trace":
+            return float(f0 + x * (f1 - f0))
+        return float(f0 + (f1 - f0) * (0.5 - 0.5 * math.cos(math.pi * x)))
+
+    def to_table(self) -> dict:
+        """The scenario as a TOML-ready table (attached to logs)."""
+        table = {"name": self.name, "duration": self.duration, "kind": self.kind,
+                 "description": self.description}
+        if self.kind == "sine":
+            table["sine"] = list(self.sine)
+        else:
+            table["times"] = list(self.times)
+            table["forces"] = list(self.forces)
+        if self.source:
+            table["source"] = self.source
+        return table
+
+
+def _ramps(name, points, duration, description):
+    ts, fs = zip(*points)
+    return Scenario(name, duration, "ramps", tuple(map(float, ts)), tuple(map(float, fs)),
+                    description=description)
+
+
+BUILTIN = {
+    "fast-apply": _ramps("fast-apply", [(0, 0), (0.05, 0), (0.20, 350), (0.6, 350), (2.4, 0)], 2.7,
+                         "0 → 350 N over 0.05–0.20 s, hold to 0.6 s, back to 0 over 1.8 s "
+                         "(the paper's Fig. 8 case)"),
+    "slow-apply": _ramps("slow-apply", [(0, 0), (0.05, 0), (1.55, 350), (1.95, 350), (3.75, 0)],
+                         4.0, "0 → 350 N over 0.05–1.55 s, hold 0.4 s, back to 0 over 1.8 s"),
+    "panic-stop": _ramps("panic-stop", [(0, 0), (0.05, 0), (0.13, 600), (0.8, 600), (2.0, 0)],
+                         2.3, "0 → 600 N in 80 ms, hold to 0.8 s, back to 0 over 1.2 s"),
+    "ramp": _ramps("ramp", [(0, 0), (0.1, 0), (2.1, 400), (4.1, 0)], 4.3,
+                   "quasi-static: 0 → 400 N over 2 s and back over 2 s"),
+    "sine": Scenario("sine", 3.0, "sine", sine=(150.0, 80.0, 2.0, 0.1),
+                     description="150 N ± 80 N at 2 Hz after a one-period fade-in"),
+}
+
+
+def _check_series(times, forces, where):
+    ts = np.asarray(times, dtype=float)
+    fs = np.asarray(forces, dtype=float)
+    if len(ts) < 2 or len(ts) != len(fs):
+        raise ParameterError("times/forces", f"{len(ts)}/{len(fs)} values",
+                             "two or more (time, force) pairs of equal length",
+                             "too few or unequal samples", where)
+    if not (np.isfinite(ts).all() and np.isfinite(fs).all()):
+        raise ParameterError("times/forces", "non-finite value", "finite numbers", None, where)
+    if ts[0] < 0 or np.any(np.diff(ts) <= 0):
+        raise ParameterError("times", "not strictly increasing from t >= 0",
+                             "strictly increasing times >= 0 s", None, where)
+    if np.any(np.abs(fs) > 5000.0):
+        raise ParameterError("forces", float(np.abs(fs).max()), "|F| <= 5000 N",
+                             "beyond any driver", where)
+    return ts, fs
+
+
+def load_scenario_csv(path: str | Path, name: str | None = None) -> Scenario:
+    """A recorded force trace: CSV with header ``time_s,force_N`` (comment lines '#')."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except FileNotFoundError:
+        raise ParameterError("<file>", str(path), "an existing CSV file", "file not found", path) from None
+    except (OSError, UnicodeDecodeError) as err:
+        raise ParameterError("<file>", str(path), "a readable UTF-8 CSV file", str(err), path) from None
+    rows = [r for r in csv.reader(line for line in text.splitlines()
+                                  if line.strip() and not line.lstrip().startswith("#"))]
+    if not rows or [c.strip() for c in rows[0]] != ["time_s", "force_N"]:
+        raise ParameterError("header", rows[0] if rows else "<empty>",
+                             "exactly the columns time_s,force_N", "bad CSV header", path)
+    times, forces = [], []
+    for line_no, row in enumerate(rows[1:], start=2):
+        if len(row) != 2:
+            raise ParameterError(f"row {line_no}", row, "two values: time_s,force_N",
+                                 "wrong number of columns", path)
+        try:
+            times.append(float(row[0]))
+            forces.append(float(row[1]))
+        except ValueError:
+            raise ParameterError(f"row {line_no}", row, "numbers in SI units (s, N)",
+                                 "not a number", path) from None
+    ts, fs = _check_series(times, forces, path)
+    return Scenario(name or path.stem, float(ts[-1]), "trace", tuple(ts), tuple(fs),
+                    description=f"recorded trace, {len(ts)} samples", source=str(path))
+
+
+def scenario_from_table(table: dict, where: str | Path | None = None) -> Scenario:
+    """A scenario from a TOML table (see :meth:`Scenario.to_table`)."""
+    allowed = {"name", "duration", "kind", "description", "times", "forces", "sine", "source"}
+    unknown = sorted(set(table) - allowed)
+    if unknown:
+        raise ParameterError(unknown[0], table[unknown[0]], ", ".join(sorted(allowed)),
+                             "unknown field", where)
+    kind = table.get("kind", "ramps")
+    if kind not in ("ramps", "sine", "trace"):
+        raise ParameterError("kind", kind, "'ramps', 'sine' or 'trace'", None, where)
+    name = str(table.get("name", "scenario"))
+    duration = table.get("duration")
+    if isinstance(duration, bool) or not isinstance(duration, (int, float)) \
+            or not 0 < duration <= 3600 or math.isnan(duration):
+        raise ParameterError("duration", duration, "0 < duration <= 3600 s", None, where)
+    if kind == "sine":
+        sine = table.get("sine")
+        if (not isinstance(sine, list) or len(sine) != 4
+                or not all(isinstance(x, (int, float)) and not isinstance(x, bool)
+                           and math.isfinite(x) for x in sine) or sine[2] <= 0):
+            raise ParameterError("sine", sine, "[mean N, amplitude N, frequency Hz > 0, start s]",
+                                 None, where)
+        return Scenario(name, float(duration), "sine", sine=tuple(map(float, sine)),
+                        description=str(table.get("description", "")))
+    for key in ("times", "forces"):
+        val = table.get(key)
+        if not isinstance(val, list) or not all(isinstance(x, (int, float))
+                                                and not isinstance(x, bool) for x in val):
+            raise ParameterError(key, val, "an array of numbers", "missing or wrong type", where)
+    ts, fs = _check_series(table["times"], table["forces"], where)
+    return Scenario(name, float(duration), kind, tuple(ts), tuple(fs),
+                    description=str(table.get("description", "")),
+                    source=str(table.get("source", "")))
+
+
+def load_scenario(name_or_path: str | Path) -> Scenario:
+    """A built-in name, a ``.csv`` force trace or a ``.toml`` scenario file."""
+    key = str(name_or_path)
+    if key in BUILTIN:
+        return BUILTIN[key]
+    path = Path(key)
+    if path.suffix.lower() == ".csv":
+        return load_scenario_csv(path)
+    if path.suffix.lower() == ".toml":
+        return scenario_from_table(read_toml(path), path)
+    raise ParameterError("scenario", key, "one of " + ", ".join(BUILTIN) + ", or a .csv/.toml file",
+                         "unknown scenario")

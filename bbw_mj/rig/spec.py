@@ -1,0 +1,152 @@
+"""Build the MuJoCo testbed from parameters with MjSpec, and look names up.
+
+The MJCF in models/ gives the structure; :func:`build_spec` overwrites every
+number from a :class:`~bbw_mj.params.Testbed` (no XML templating), so a sweep
+is a ``Testbed.replace`` away.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import mujoco
+
+from bbw_mj.params.testbed import Testbed, models_dir
+from bbw_mj.physics.hydraulics import rest_pressures
+from bbw_mj.physics.kinematics import PISTON_INERTIA_CM, LeverKinematics
+
+#: Loop-closure and end-stop constraint softness (solref time constant s,
+#: damping ratio; solimp dmin, dmax, width m).  Measured in docs/model.md.
+LOOP_SOLREF = (2e-4, 1.0)
+
+
+LOOP_SOLIMP = (0.9999, 0.9999, 1e-4, 0.5, 2.0)
+
+
+def rig_xml_path() -> Path:
+    """The testbed MJCF (structure and reference defaults)."""
+    return models_dir() / "testbed.xml"
+
+
+def scene_xml_path() -> Path:
+    """The viewer scene that includes the testbed."""
+    return models_dir() / "scene.xml"
+
+
+def _quat_about_y(angle: float) -> list[float]:
+    return [math.cos(angle / 2), 0.0, math.sin(angle / 2), 0.0]
+
+
+def build_spec(testbed: Testbed, *, scene: bool = False,
+               timestep: float | None = None) -> mujoco.MjSpec:
+    """An MjSpec of the rig with every geometric and inertial value from ``testbed``."""
+    path = scene_xml_path() if scene else rig_xml_path()
+    spec = mujoco.MjSpec.from_file(str(path))
+    g, i, c = testbed.geometry, testbed.inertia, testbed.cylinder
+    kin = LeverKinematics.from_testbed(testbed)
+    spec.modelname = f"bbw_testbed_{testbed.name}"
+    if timestep is not None:
+        spec.option.timestep = timestep
+
+    pedal = spec.body("pedal")
+    pedal.mass = 0.5
+    lever_I = i.I_pedal - i.pad_mass * g.r2 ** 2
+    pedal.inertia = [lever_I] * 3
+    pedal.ipos = [0.0, 0.0, 0.0]
+    spec.site("rod_eye").pos = [0.0, 0.0, -g.r1]
+    spec.geom("lever").fromto = [0.0, 0.0, 0.02, 0.0, 0.0, -g.r2]
+    pad = spec.body("pad")
+    pad.pos = [0.0, 0.0, -g.r2]
+    # A massless pad is allowed: MuJoCo needs a positive mass, so keep a trace.
+    pad.mass = max(i.pad_mass, 1e-9)
+    pad.inertia = [1e-9] * 3
+
+    cx, cz = kin.mount
+    cyl = spec.body("cylinder")
+    cyl.pos = [cx, 0.0, cz]
+    cyl.quat = _quat_about_y(math.pi + g.alpha)
+    cyl.mass = i.cylinder_mass
+    cyl.inertia = [i.cylinder_inertia] * 3
+    spec.geom("barrel").fromto = [-0.01, 0.0, 0.0, kin.closed_length, 0.0, 0.0]
+    spec.geom("barrel").size = [c.bore / 2 + 0.005, 0, 0]
+
+    piston = spec.body("piston")
+    piston.pos = [kin.closed_length, 0.0, 0.0]
+    piston.mass = i.m_piston
+    piston.inertia = [PISTON_INERTIA_CM] * 3
+    spec.geom("rod").fromto = [-kin.closed_length, 0.0, 0.0, 0.0, 0.0, 0.0]
+    spec.geom("rod").size = [c.rod / 2, 0, 0]
+    configure_cylinder(spec, testbed)
+
+    loop = spec.equalities[0]
+    loop.solref = list(LOOP_SOLREF)
+    loop.solimp = list(LOOP_SOLIMP)
+
+    spec.key("rest").qpos = [0.0, 0.0, g.s_k0]
+    spec.key("rest").act = rest_activation(testbed)
+    return spec
+
+
+def rest_activation(testbed: Testbed) -> list[float]:
+    """Activation vector at rest: [p1, p2] (+ spool [0, 0]), Pa."""
+    p1, p2 = rest_pressures(testbed.cylinder, testbed.fluid)
+    return [p1, p2] + ([0.0, 0.0] if testbed.valve.spool_dynamics else [])
+
+
+def configure_cylinder(spec: mujoco.MjSpec, testbed: Testbed) -> None:
+    """Stroke, end stops, seal friction and the ``cylinder`` actuator from parameters.
+
+    Shared by the pedal rig and the isolated cylinder bench.
+    """
+    c, fr = testbed.cylinder, testbed.friction
+    slide = spec.joint("piston_slide")
+    slide.range = [0.0, c.stroke]
+    slide.solref_limit = list(LOOP_SOLREF)
+    slide.solimp_limit = list(LOOP_SOLIMP)
+    # Eq. (3) in the plant: viscous part as joint damping, Coulomb part as
+    # MuJoCo's frictionloss constraint (real sticking below b_f).
+    slide.damping = [fr.viscous, 0.0, 0.0]
+    slide.frictionloss = fr.coulomb
+    slide.solref_friction = list(LOOP_SOLREF)
+    slide.solimp_friction = list(LOOP_SOLIMP)
+    act = spec.actuator("cylinder")
+    act.actdim = 4 if testbed.valve.spool_dynamics else 2
+
+
+def bench_xml_path() -> Path:
+    """The isolated cylinder bench (cylinder + valve driving a damped mass)."""
+    return models_dir() / "cylinder_bench.xml"
+
+
+def build_bench_spec(testbed: Testbed, *, load_mass: float = 5.0,
+                     load_damping: float = 0.0, timestep: float | None = None,
+                     s_k0: float | None = None) -> mujoco.MjSpec:
+    """The cylinder bench with the testbed's cylinder, valve and fluid.
+
+    ``load_mass`` (kg) is added to the piston's m_piston; ``load_damping``
+    (N·s/m) is a viscous load on the slide on top of the seal's a_f.
+    """
+    spec = mujoco.MjSpec.from_file(str(bench_xml_path()))
+    if timestep is not None:
+        spec.option.timestep = timestep
+    configure_cylinder(spec, testbed)
+    spec.body("piston").mass = testbed.inertia.m_piston + load_mass
+    slide = spec.joint("piston_slide")
+    slide.damping = [testbed.friction.viscous + load_damping, 0.0, 0.0]
+    s0 = testbed.geometry.s_k0 if s_k0 is None else s_k0
+    spec.key("rest").qpos = [s0]
+    spec.key("rest").act = rest_activation(testbed)
+    return spec
+
+
+def build_model(testbed: Testbed, **kwargs) -> mujoco.MjModel:
+    """Compile the testbed (see :func:`build_spec`)."""
+    return build_spec(testbed, **kwargs).compile()
+
+
+def model_xml(testbed: Testbed, *, scene: bool = True, **kwargs) -> str:
+    """The testbed as a self-contained MJCF string (for MuJoCo's viewer)."""
+    spec = build_spec(testbed, scene=scene, **kwargs)
+    spec.compile()
+    return spec.to_xml()

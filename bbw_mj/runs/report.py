@@ -1,0 +1,69 @@
+"""A self-contained HTML review report of one log (plots embedded, no network)."""
+
+from __future__ import annotations
+
+import base64
+import html
+import tempfile
+import tomllib
+from pathlib import Path
+
+from bbw_mj.logs.mcap import read_log
+
+
+def _metrics_rows(metrics: dict) -> str:
+    rows = []
+    for k, v in metrics.items():
+        rows.append(f"<tr><td>{html.escape(k)}</td><td>{v:.6g}</td></tr>")
+    return "\n".join(rows)
+
+
+def write_report(log_path: str | Path, out: str | Path | None = None) -> Path:
+    """Write ``report.html`` beside the log (or to ``out``) from the log alone."""
+    from bbw_mj.feel.profile import feel_profile_from_toml_table
+    from bbw_mj.loop.metrics import metrics_from_channels
+    from bbw_mj.plots.review import review_plots
+
+    log_path = Path(log_path)
+    log = read_log(log_path)
+    params = tomllib.loads(log.params_toml)
+    scenario = tomllib.loads(log.attachments.get("scenario.toml", b"").decode())
+    profile = feel_profile_from_toml_table(params["feel"])
+    ch = log.channels()
+    metrics = metrics_from_channels(ch, params["run"]["control_period"], profile)
+    with tempfile.TemporaryDirectory() as tmp:
+        plots = review_plots(ch, profile, tmp, title=params["run"]["controller"])
+        images = {k: base64.b64encode(Path(p).read_bytes()).decode() for k, p in plots.items()}
+    run_md = log.metadata.get("run", {})
+    events = "".join(f"<li>t = {e['time']:.4f} s — <b>{html.escape(e['kind'])}</b>: "
+                     f"{html.escape(e['message'])}</li>" for e in log.events)
+    figs = "".join(f'<figure><img alt="{k}" src="data:image/png;base64,{v}"><figcaption>{k}'
+                   f"</figcaption></figure>" for k, v in images.items())
+    prov = "".join(f"<tr><td>{html.escape(k)}</td><td><code>{html.escape(v)}</code></td></tr>"
+                   for k, v in run_md.items())
+    doc = f"""<!DOCTYPE html>
+<html lang="en"><head><meta charset="utf-8">
+<title>bbw-mj report: {html.escape(log_path.name)}</title>
+<style>
+body {{ font-family: sans-serif; max-width: 1000px; margin: 2em auto; color: #222; }}
+table {{ border-collapse: collapse; }} td {{ border: 1px solid #ccc; padding: 2px 8px; }}
+figure {{ margin: 1em 0; }} img {{ max-width: 100%; }} pre {{ background: #f6f6f6; padding: 1em;
+overflow-x: auto; }}
+</style></head><body>
+<h1>bbw-mj run report</h1>
+<p>Log <code>{html.escape(str(log_path))}</code> — status <b>{html.escape(log.status)}</b>;
+scenario <b>{html.escape(scenario.get('name', ''))}</b>,
+controller <b>{html.escape(str(params['run']['controller']))}</b>,
+testbed <b>{html.escape(params['testbed']['name'])}</b>, feel <b>{html.escape(profile.name)}</b>.</p>
+<h2>Events</h2><ul>{events}</ul>
+<h2>Metrics (SI units, from the log)</h2><table>{_metrics_rows(metrics)}</table>
+<h2>Plots</h2>{figs}
+<h2>Provenance</h2><table>{prov}</table>
+<h2>Resolved parameters (params.toml)</h2><pre>{html.escape(log.params_toml)}</pre>
+<h2>Scenario (scenario.toml)</h2><pre>{html.escape(log.attachments.get('scenario.toml', b'').decode())}</pre>
+</body></html>
+"""
+    out = Path(out) if out else log_path.with_name("report.html")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(doc)
+    return out

@@ -1,0 +1,146 @@
+"""Baseline: PI(D) piston-position control with velocity feed-forward (docs/baseline.md).
+
+The controller a practitioner would put on a valve-driven cylinder, tuned by a
+stated procedure on the plant linearized at an operating point (default: rest).
+
+Linear model (:func:`linearize`), states δx = (s_k, ṡ_k, p1, p2), input δU,
+output δs_k; Coulomb friction is dropped (zero slope away from ṡ = 0):
+
+    m·δs̈ = A1·δp1 − A2·δp2 − a_f·δṡ + K_F·δs
+    δṗ1  = E1/V1·(K_q1±·δU + (K_c1 − C_L)·δp1 + C_L·δp2 − A1·δṡ)
+    δṗ2  = E2/V2·(K_q2±·δU + C_L·δp1 + (K_c2 − C_L)·δp2 + A2·δṡ)
+
+m = m(φ) (exact, barrel swing included), K_F = ∂F_k/∂s_k = −F_p·r2·J'/J³ at a
+constant pad force, K_q = ∂Q/∂U one-sided (± for U ≷ 0: the valve law has a
+kink at 0), K_c = ∂Q/∂p (0 for the paper's critical-centre valve at U = 0).
+With K_c = C_L = K_F = 0 the U → s_k transfer function is
+
+    s_k/U = G± / (s·(m·s² + a_f·s + K_h)),  G± = A1·E1/V1·K_q1± − A2·E2/V2·K_q2±,
+
+K_h = A1²E1/V1 + A2²E2/V2 the oil-column stiffness.  The weighted mean pressure
+w ∝ V1·A2·p1/E1 + V2·A1·p2/E2 then integrates U without reaching s_k; it is
+removed before discretizing (:meth:`LinearPlant.minimal`).
+
+Control law at each sample (e = s_kd − s_k, ṡ_k from a 2nd-order critical
+state-variable filter of the measured s_k):
+
+    U = kp·e + I + kd·(ṡ_kd − ṡ_k) + kff±·ṡ_kd,   I ← I + ki·T·e  (backward Euler)
+
+with conditional integration (I is frozen while the command is saturated and
+e pushes it further out) and |I| ≤ 1.
+
+Tuning (:func:`tune_pid`), on the ZOH-discretized loop of both flow
+directions: kp such that the gain margin and the loop gain at the lightly damped
+oil-column resonance (ζ ≈ 0.01) both clear 6 dB, lowered if the phase margin
+is below 45°; ki = kp·ω_c/10, ω_c the crossover of the proportional loop;
+kd = kp·T_d with T_d = 0 by default (velocity feedback cannot damp the oil
+column); kff± = the inverse steady velocity gain of the running valve
+(:func:`running_state`) per direction, or K_h/G± ('rest').  docs/baseline.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import math
+
+import numpy as np
+from scipy.optimize import brentq
+
+from bbw_mj.physics.linearization import (
+    _DIRECTIONS,
+    EXTEND,
+    RETRACT,
+    linearize,
+    running_state,
+)
+from controllers.pid import PidController
+from controllers.pid_tuning import PidConfig, loop_margins, tune_pid
+
+
+# -- report (docs/baseline.md) ---------------------------------------------------------
+def apply_points(profile, max_force: float, n: int = 9) -> tuple:
+    """n tuning points (travel m, pad force N) along the apply threshold of ``profile``
+    from rest up to the travel where it reaches ``max_force`` N."""
+    s_end = brentq(lambda x: float(profile.apply_threshold(x)) - max_force, 1e-6, profile.s_max)
+    return tuple((float(x), float(profile.apply_threshold(x)) if x > 0 else 0.0)
+                 for x in np.linspace(0.0, s_end, n))
+
+
+def _report(argv=None) -> None:
+    ap = argparse.ArgumentParser(prog="python -m controllers.pid",
+                                 description="Tuning of the PID baseline (docs/baseline.md); "
+                                             "optional closed-loop runs.")
+    ap.add_argument("--testbed", default="reference")
+    ap.add_argument("--period", type=float, default=1e-4, help="control period, s")
+    ap.add_argument("--feel", default="conventional")
+    ap.add_argument("--feedforward", default="running", choices=("running", "rest", "off"))
+    ap.add_argument("--envelope", type=float, default=None, metavar="FORCE_N",
+                    help="tune over 9 points of the apply threshold up to FORCE_N (default: rest)")
+    ap.add_argument("--derivative-sweep", action="store_true",
+                    help="print the tuning for T_d = (0, 0.1, 0.3, 1, 3)/ω_h")
+    ap.add_argument("--simulate", nargs="*", default=[], metavar="SCENARIO")
+    args = ap.parse_args(argv)
+    from bbw_mj.feel.profile import load_feel_profile
+    from bbw_mj.params.testbed import load_testbed
+
+    tb = load_testbed(args.testbed)
+    prof = load_feel_profile(args.feel)
+    cfg = PidConfig(feedforward=args.feedforward)
+    if args.envelope is not None:
+        cfg = dataclasses.replace(cfg, tuning_points=apply_points(prof, args.envelope))
+    tun = tune_pid(tb, args.period, cfg)
+    op, g = tun.plant.op, tun.gains
+    print(f"rest: s_k = {op.s_k * 1e3:.3f} mm, p1 = {op.p1 / 1e5:.3f} bar, "
+          f"p2 = {op.p2 / 1e5:.3f} bar, m = {op.mass:.4f} kg")
+    print(f"K_h = {op.stiffness:.5g} N/m, f_h = {op.omega_h / 2 / math.pi:.2f} Hz, "
+          f"zeta = {tun.plant.damping_ratio:.5f}")
+    print(f"G+ = {op.force_gain_extend:.5g} N/s, G- = {op.force_gain_retract:.5g} N/s, "
+          f"G/K_h: +{op.velocity_gain(EXTEND):.5f} / -{op.velocity_gain(RETRACT):.5f} m/s")
+    for d in _DIRECTIONS:
+        r = running_state(tb, d * cfg.feedforward_command)
+        print(f"running at U = {r.command:+.2f}: v/U = {r.velocity_gain:.5f} m/s, "
+              f"p1 = {r.p1 / 1e5:.3f} bar, p2 = {r.p2 / 1e5:.3f} bar")
+    print(f"kp = {g.kp:.5g} 1/m, ki = {g.ki:.5g} 1/(m s), kd = {g.kd:.5g} s/m, "
+          f"kff+ = {g.kff_extend:.5g} s/m, kff- = {g.kff_retract:.5g} s/m "
+          f"(limited by {tun.limited_by}; K_v = {tun.velocity_constant:.4g} 1/s, "
+          f"P-loop crossover {tun.proportional_crossover_hz:.4g} Hz)")
+    for name, m in (("extend", tun.margins_extend), ("retract", tun.margins_retract)):
+        print(f"  {name:8s} GM = {m.gain_margin_db:.3f} dB at {m.phase_crossover_hz:.2f} Hz, "
+              f"|L| at resonance {m.resonance_gain_db:.3f} dB, "
+              f"PM = {m.phase_margin_deg:.2f} deg at {m.crossover_hz:.3f} Hz, "
+              f"stable = {m.stable} (rho = {m.spectral_radius:.6f})")
+    print("these gains along the apply threshold (F_p = f_a + F_c,a); margins extend / retract:")
+    for travel, fp in apply_points(prof, 600.0, 7):
+        pl = linearize(tb, travel / tb.geometry.r2, fp)
+        ms = [loop_margins(pl, g, args.period, d) for d in _DIRECTIONS]
+        print(f"  travel {travel * 1e3:6.1f} mm F_p {fp:6.1f} N: s_k {pl.op.s_k * 1e3:6.2f} mm "
+              f"m {pl.op.mass:6.2f} kg f_h {pl.op.omega_h / 2 / math.pi:6.1f} Hz "
+              f"zeta {pl.damping_ratio:.4f} G+/K_h {pl.op.velocity_gain(EXTEND):.3f} "
+              f"G-/K_h {pl.op.velocity_gain(RETRACT):.3f} m/s "
+              f"GM {ms[0].gain_margin_db:5.2f} / {ms[1].gain_margin_db:5.2f} dB, "
+              f"|L|res {ms[0].resonance_gain_db:6.2f} / {ms[1].resonance_gain_db:6.2f} dB, "
+              f"PM {min(x.phase_margin_deg for x in ms):5.1f} deg")
+    if args.derivative_sweep:
+        for k in (0.0, 0.1, 0.3, 1.0, 3.0):
+            t = tune_pid(tb, args.period, dataclasses.replace(cfg, derivative_time=k / op.omega_h))
+            print(f"  T_d = {k:3.1f}/omega_h: kp = {t.gains.kp:7.3f} 1/m, kd = {t.gains.kd:.4g} "
+                  f"s/m, K_v = {t.velocity_constant:6.2f} 1/s, "
+                  f"crossover {t.margins.crossover_hz:.3f} Hz")
+    if args.simulate:
+        from bbw_mj.loop.simulate import simulate
+        from bbw_mj.params.scenarios import load_scenario
+        for name in args.simulate:
+            ctrl = PidController(tb, args.period, cfg)
+            r = simulate(tb, prof, load_scenario(name), ctrl, control_period=args.period)
+            e = r["tracking_error"]
+            print(f"{name}: peak |e| = {np.max(np.abs(e)) * 1e3:.3f} mm at t = "
+                  f"{r['time'][np.argmax(np.abs(e))]:.4f} s, RMS = "
+                  f"{np.sqrt(np.mean(e ** 2)) * 1e3:.3f} mm, peak |U| = "
+                  f"{np.max(np.abs(r['valve_command'])):.3f}, saturated "
+                  f"{np.mean(np.abs(r['valve_command_unsaturated']) > 1) * 100:.2f} % of samples, "
+                  f"warnings {r.warnings}, cavitation steps {r.cavitation_steps}", flush=True)
+
+
+if __name__ == "__main__":
+    _report()

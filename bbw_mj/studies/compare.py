@@ -1,0 +1,247 @@
+"""Side-by-side comparison of two or more testbeds on the same scenarios.
+
+:func:`compare_testbeds` runs every testbed on every scenario (closed loop, through
+an executor of :mod:`bbw_mj.executors`, arrays kept for the plots) and writes
+
+* ``compare.csv`` (SI) and ``compare.md`` (readable units): the linkage figures
+  (pedal ratio over the travel, stroke used, mount, areas) and, per scenario,
+  the run's metrics (peak and RMS tracking error, peak pressures, peak piston
+  force, required flow, peak |U| and saturation time, stroke used);
+* ``pedal_ratio.png``: pedal ratio against pad travel, overlaid;
+* ``tracking_<scenario>.png`` and ``pressures_<scenario>.png``: tracking error and
+  valve command, chamber pressures, overlaid;
+* ``linkage.png``: a to-scale schematic of each linkage (hinge, lever, pad, rod
+  eye, cylinder barrel, piston and rod, mount) at rest and at full travel.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from bbw_mj.errors import ParameterError, SimulationDiverged
+from bbw_mj.feel.profile import FeelProfile
+from bbw_mj.params.scenarios import Scenario
+from bbw_mj.params.testbed import Testbed
+from bbw_mj.physics.kinematics import linkage_figures
+from bbw_mj.plots.compare import (
+    plot_linkages,
+    plot_pedal_ratio,
+    plot_pressures,
+    plot_tracking,
+)
+
+#: Channels a comparison keeps from each run.
+KEPT_CHANNELS = ("time", "tracking_error", "p1", "p2", "valve_command", "pedal_travel",
+                 "piston_position")
+
+
+#: Linkage rows: (key of linkage_figures, label, SI unit, display factor, display unit).
+LINKAGE_ROWS = (
+    ("pedal_ratio_rest", "pedal ratio at rest", "1", 1.0, ""),
+    ("pedal_ratio_mid", "pedal ratio at half travel", "1", 1.0, ""),
+    ("pedal_ratio_full", "pedal ratio at full travel", "1", 1.0, ""),
+    ("stroke_used_m", "stroke used over the travel", "m", 1e3, "mm"),
+    ("stroke_margin_m", "closest approach to an end stop", "m", 1e3, "mm"),
+    ("mount_x_m", "cylinder mount C, x", "m", 1e3, "mm"),
+    ("mount_z_m", "cylinder mount C, z", "m", 1e3, "mm"),
+    ("A1_m2", "cap-side area A1", "m²", 1e6, "mm²"),
+    ("A2_m2", "rod-side area A2", "m²", 1e6, "mm²"),
+)
+
+
+#: Run rows: (metric key or derived name, label, SI unit, display factor, display unit).
+RUN_ROWS = (
+    ("peak_piston_error_m", "peak tracking error", "m", 1e3, "mm"),
+    ("rms_piston_error_m", "RMS tracking error", "m", 1e3, "mm"),
+    ("p1_max_Pa", "peak p1", "Pa", 1e-5, "bar"),
+    ("p2_max_Pa", "peak p2", "Pa", 1e-5, "bar"),
+    ("peak_piston_force_N", "peak piston force", "N", 1.0, "N"),
+    ("peak_flow_m3ps", "required flow (peak)", "m³/s", 6e4, "L/min"),
+    ("peak_valve_command", "peak |U|", "1", 1.0, ""),
+    ("saturation_time_s", "valve saturated", "s", 1e3, "ms"),
+    ("stroke_run_m", "stroke used in the run", "m", 1e3, "mm"),
+)
+
+
+@dataclass(frozen=True)
+class CompareTask:
+    """One testbed on one scenario (picklable)."""
+
+    label: str
+    testbed: Testbed
+    feel: FeelProfile
+    scenario: Scenario
+    controller: str = "feedback-linearization"
+    setting: str = "ideal"
+    control_period: float = 1e-4          #: s
+    physics_step: float | None = None     #: s
+    duration: float | None = None         #: s
+    seed: int = 1
+
+
+@dataclass
+class CompareRun:
+    """A run's outcome: status, metrics and the kept channels (SI)."""
+
+    label: str
+    scenario: str
+    status: str
+    reason: str
+    metrics: dict = field(default_factory=dict)
+    channels: dict = field(default_factory=dict)
+
+
+def run_compare_task(task: CompareTask) -> CompareRun:
+    """Simulate one testbed on one scenario; a failure is returned, never raised."""
+    from bbw_mj.loop.simulate import simulate
+    from bbw_mj.runs.spec import run_spec_for
+    try:
+        spec = run_spec_for(task.testbed, task.feel, task.scenario, controller=task.controller,
+                            setting=task.setting, control_period=task.control_period,
+                            physics_step=task.physics_step, duration=task.duration,
+                            seed=task.seed)
+        result = simulate(spec.testbed, spec.feel, spec.scenario, spec.build_controller(),
+                          control_period=spec.control_period, physics_step=spec.physics_step,
+                          sensors=spec.sensors, duration=spec.duration,
+                          controller_testbed=spec.controller_model, record=True)
+    except SimulationDiverged as err:
+        return CompareRun(task.label, task.scenario.name, "diverged", str(err))
+    except ParameterError as err:
+        return CompareRun(task.label, task.scenario.name, "invalid", str(err))
+    except Exception as err:  # noqa: BLE001 - reported in the table, never fatal
+        return CompareRun(task.label, task.scenario.name, "error", f"{type(err).__name__}: {err}")
+    m = dict(result.metrics)
+    m["stroke_run_m"] = m["stroke_max_m"] - m["stroke_min_m"]
+    return CompareRun(task.label, task.scenario.name, "ok", "", m,
+                      {k: np.asarray(result.channels[k]) for k in KEPT_CHANNELS})
+
+
+@dataclass
+class CompareResult:
+    """Table rows, runs and written files of a comparison."""
+
+    labels: list[str]
+    rows: list[dict]                 #: quantity, unit, scenario, one value (SI) per label
+    runs: list[CompareRun]
+    files: dict[str, Path]
+    markdown: str
+
+
+def unique_labels(testbeds: list[Testbed]) -> list[str]:
+    """Testbed names, made distinct with #2, #3 … where they repeat."""
+    seen: dict[str, int] = {}
+    out = []
+    for tb in testbeds:
+        seen[tb.name] = seen.get(tb.name, 0) + 1
+        out.append(tb.name if seen[tb.name] == 1 else f"{tb.name}#{seen[tb.name]}")
+    return out
+
+
+def compare_testbeds(testbeds: list[Testbed], scenarios: list[Scenario], feel: FeelProfile,
+                     out: str | Path, executor=None, *, controller: str = "feedback-linearization",
+                     setting: str = "ideal", duration: float | None = None,
+                     physics_step: float | None = None, control_period: float = 1e-4,
+                     seed: int = 1, simulate: bool = True) -> CompareResult:
+    """Compare ``testbeds`` (two or more) on ``scenarios``; write the files into ``out``.
+
+    ``simulate=False`` skips the runs (linkage figures, pedal-ratio plot and
+    schematic only).  Runs go through ``executor.submit`` (default: in this process).
+    """
+    if len(testbeds) < 2:
+        raise ParameterError("testbeds", len(testbeds), "two or more testbeds",
+                             "nothing to compare")
+    for tb in testbeds:
+        if simulate and feel.s_max > tb.geometry.travel_max + 1e-12:
+            raise ParameterError("feel.s_max", feel.s_max,
+                                 f"<= travel_max = {tb.geometry.travel_max:g} m of testbed "
+                                 f"'{tb.name}'", f"profile '{feel.name}' needs more travel")
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    labels = unique_labels(testbeds)
+    runs: list[CompareRun] = []
+    if simulate:
+        from bbw_mj.studies.executors import InProcessExecutor
+        ex = executor if executor is not None else InProcessExecutor()
+        tasks = [CompareTask(lab, tb, feel, sc, controller, setting, control_period,
+                             physics_step, duration, seed)
+                 for sc in scenarios for lab, tb in zip(labels, testbeds)]
+        futures = [ex.submit(run_compare_task, t) for t in tasks]
+        runs = [f.result() for f in futures]
+    rows = table(labels, testbeds, scenarios if simulate else [], runs)
+    files = {"csv": out / "compare.csv", "markdown": out / "compare.md"}
+    files["csv"].write_text(rows_csv(labels, rows), encoding="utf-8")
+    md = markdown(labels, rows, runs)
+    files["markdown"].write_text(md, encoding="utf-8")
+    files["pedal_ratio"] = plot_pedal_ratio(labels, testbeds, out / "pedal_ratio.png")
+    files["linkage"] = plot_linkages(labels, testbeds, out / "linkage.png")
+    for sc in (scenarios if simulate else []):
+        mine = [r for r in runs if r.scenario == sc.name]
+        slug = "".join(c if c.isalnum() or c in "-_" else "_" for c in sc.name)
+        files[f"tracking_{sc.name}"] = plot_tracking(mine, out / f"tracking_{slug}.png", sc.name)
+        files[f"pressures_{sc.name}"] = plot_pressures(mine, out / f"pressures_{slug}.png",
+                                                       sc.name)
+    return CompareResult(labels, rows, runs, files, md)
+
+
+def table(labels, testbeds, scenarios, runs) -> list[dict]:
+    """Rows: linkage figures per testbed, then the run metrics per scenario (SI)."""
+    rows = []
+    figs = [linkage_figures(tb) for tb in testbeds]
+    for key, label, unit, f, du in LINKAGE_ROWS:
+        rows.append({"quantity": label, "key": key, "unit": unit, "scenario": "",
+                     "factor": f, "display_unit": du,
+                     **{lab: fig[key] for lab, fig in zip(labels, figs)}})
+    by = {(r.label, r.scenario): r for r in runs}
+    for sc in scenarios:
+        rows.append({"quantity": "status", "key": "status", "unit": "", "scenario": sc.name,
+                     "factor": None, "display_unit": "",
+                     **{lab: by[(lab, sc.name)].status for lab in labels}})
+        for key, label, unit, f, du in RUN_ROWS:
+            rows.append({"quantity": label, "key": key, "unit": unit, "scenario": sc.name,
+                         "factor": f, "display_unit": du,
+                         **{lab: by[(lab, sc.name)].metrics.get(key) for lab in labels}})
+    return rows
+
+
+def rows_csv(labels, rows) -> str:
+    """CSV in SI units: quantity, key, unit, scenario, one column per testbed."""
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(["quantity", "key", "unit", "scenario", *labels])
+    for r in rows:
+        w.writerow([r["quantity"], r["key"], r["unit"], r["scenario"],
+                    *["" if r[lab] is None else (repr(r[lab]) if isinstance(r[lab], float)
+                                                 else r[lab]) for lab in labels]])
+    return buf.getvalue()
+
+
+def _fmt(v, factor) -> str:
+    if v is None:
+        return "–"
+    if isinstance(v, str) or factor is None:
+        return str(v)
+    x = v * factor
+    if not math.isfinite(x):
+        return str(x)
+    return f"{x:.4g}"
+
+
+def markdown(labels, rows, runs) -> str:
+    """The table in readable units (mm, bar, L/min, ms) as Markdown."""
+    lines = ["| quantity | scenario | " + " | ".join(labels) + " |",
+             "|---|---|" + "---|" * len(labels)]
+    for r in rows:
+        unit = f" [{r['display_unit']}]" if r["display_unit"] else ""
+        q = r["quantity"].replace("|", "\\|")
+        lines.append(f"| {q}{unit} | {r['scenario'] or 'all'} | "
+                     + " | ".join(_fmt(r[lab], r["factor"]) for lab in labels) + " |")
+    failed = [r for r in runs if r.status != "ok"]
+    for r in failed:
+        lines.append(f"\n{r.label} on {r.scenario}: {r.status}: {r.reason}")
+    return "\n".join(lines) + "\n"

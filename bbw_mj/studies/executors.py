@@ -1,0 +1,145 @@
+"""Where the cases of a sweep, a comparison or an optimization run.
+
+One function, :func:`make_executor`, returns a :class:`concurrent.futures.Executor`;
+every caller goes through its ``submit`` / ``map`` only, so the local process
+pool, a Dask cluster and the in-process executor share one code path:
+
+* ``workers=N`` (default: every local core): a :class:`ProcessPoolExecutor` of N
+  processes started with ``spawn`` (a fresh interpreter per worker: no state
+  inherited from the caller, safe with threads), one BLAS thread each;
+* ``workers=0``: run each task at once in the calling process (debugging,
+  profiling; no pickling);
+* ``scheduler=ADDRESS``: an existing Dask distributed cluster, through
+  ``Client.get_executor()`` (the workers need bbw-mj installed and, for logs, the
+  output folder on a shared file system);
+* ``dask_local=N``: start a Dask ``LocalCluster`` of N single-threaded worker
+  processes on 127.0.0.1 (its HTTP routes on a free loopback port) and use it as above.
+
+The returned executor is a context manager; its ``shutdown`` also closes the
+Dask client and any cluster it started.  Dask is the optional extra
+``bbw-mj[dask]``.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import os
+from concurrent.futures import Executor, Future, ProcessPoolExecutor
+
+from bbw_mj.errors import BbwError
+
+
+class ExecutorError(BbwError, RuntimeError):
+    """An executor could not be started, or lost its workers."""
+
+
+class InProcessExecutor(Executor):
+    """Runs each submitted call immediately in the calling thread."""
+
+    description = "in-process (1 worker)"
+    workers = 1
+
+    def submit(self, fn, /, *args, **kwargs) -> Future:
+        future: Future = Future()
+        try:
+            future.set_result(fn(*args, **kwargs))
+        except BaseException as err:  # noqa: BLE001 - delivered through the future
+            future.set_exception(err)
+        return future
+
+
+#: One thread per worker: the workers are the parallelism.  An idle OpenBLAS thread
+#: pool spins on the other core after each call and slows the neighbouring worker.
+SINGLE_THREAD_ENV = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1",
+                     "MKL_NUM_THREADS": "1"}
+
+
+def _single_threaded() -> None:
+    """Worker initializer: one BLAS/OpenMP thread (effective before numpy loads, as
+    in a spawned worker whose main module does not import it)."""
+    for key, value in SINGLE_THREAD_ENV.items():
+        os.environ.setdefault(key, value)
+
+
+class _LocalPool(ProcessPoolExecutor):
+    """A spawn-started process pool that knows its size."""
+
+    def __init__(self, workers: int):
+        super().__init__(max_workers=workers, mp_context=multiprocessing.get_context("spawn"),
+                         initializer=_single_threaded)
+        self.workers = workers
+        self.description = f"{workers} local process{'es' if workers != 1 else ''}"
+
+
+class DaskExecutor(Executor):
+    """``Client.get_executor()`` of a Dask client; shutdown closes what it opened."""
+
+    def __init__(self, client, cluster=None, description: str = "Dask"):
+        self.client = client
+        self.cluster = cluster
+        self._executor = client.get_executor()
+        self.workers = max(1, sum(client.nthreads().values()))
+        self.description = f"{description} ({self.workers} worker thread" \
+                           f"{'s' if self.workers != 1 else ''})"
+
+    def submit(self, fn, /, *args, **kwargs) -> Future:
+        return self._executor.submit(fn, *args, **kwargs)
+
+    def map(self, fn, *iterables, timeout=None, chunksize=1):
+        return self._executor.map(fn, *iterables, timeout=timeout)
+
+    def shutdown(self, wait: bool = True, *, cancel_futures: bool = False) -> None:
+        try:
+            self._executor.shutdown(wait=wait)
+        finally:
+            self.client.close()
+            if self.cluster is not None:
+                self.cluster.close()
+
+
+def _import_distributed():
+    try:
+        import distributed
+    except ImportError:
+        raise ExecutorError("Dask is not installed: pip install 'bbw-mj[dask]' "
+                            "(or 'dask[distributed]')") from None
+    return distributed
+
+
+def make_executor(workers: int | None = None, *, scheduler: str | None = None,
+                  dask_local: int | None = None, connect_timeout_s: float = 10.0) -> Executor:
+    """A :class:`concurrent.futures.Executor` for running cases (see the module doc).
+
+    At most one of ``scheduler`` and ``dask_local`` may be given; with neither,
+    ``workers`` local processes (None: ``os.cpu_count()``; 0: in this process).
+    The result has attributes ``workers`` (parallel slots) and ``description``.
+    """
+    if scheduler is not None and dask_local is not None:
+        raise ExecutorError("give either a Dask scheduler address or --dask-local, not both")
+    if scheduler is not None:
+        distributed = _import_distributed()
+        try:
+            client = distributed.Client(scheduler, timeout=f"{connect_timeout_s}s")
+        except (OSError, TimeoutError) as err:
+            raise ExecutorError(f"cannot connect to the Dask scheduler at {scheduler!r}: "
+                                f"{err}") from None
+        return DaskExecutor(client, None, f"Dask scheduler {scheduler}")
+    if dask_local is not None:
+        if dask_local < 1:
+            raise ExecutorError(f"--dask-local needs at least 1 worker, got {dask_local}")
+        distributed = _import_distributed()
+        import logging
+        cluster = distributed.LocalCluster(n_workers=dask_local, threads_per_worker=1,
+                                           processes=True, host="127.0.0.1",
+                                           dashboard_address="127.0.0.1:0",
+                                           silence_logs=logging.ERROR,
+                                           env=dict(SINGLE_THREAD_ENV))
+        client = distributed.Client(cluster)
+        return DaskExecutor(client, cluster, "Dask LocalCluster on 127.0.0.1")
+    if workers is None:
+        workers = os.cpu_count() or 1
+    if workers < 0:
+        raise ExecutorError(f"the number of workers must be >= 0, got {workers}")
+    if workers == 0:
+        return InProcessExecutor()
+    return _LocalPool(workers)

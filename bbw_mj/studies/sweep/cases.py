@@ -1,0 +1,133 @@
+"""Geometry sweeps: definition (TOML), cases, validation, resumable runner, results table.
+
+A sweep varies dotted testbed fields (``geometry.r1``, ``cylinder.bore``, …)
+over bounds, on a grid or a seeded Latin-hypercube sample, and runs every point
+on every scenario.  Each *case* (one point on one scenario) is a pure function
+of its inputs (:func:`evaluate_case`): the same case gives the same record,
+bit for bit, in any process and on any executor.  The runner
+
+1. validates every case first (field ranges, linkage over the travel, feel
+   travel): an impossible geometry becomes an ``invalid`` record with the
+   reason and is never simulated;
+2. sends the valid cases to an executor (:mod:`bbw_mj.executors`) with
+   ``submit``; a divergence or any other failure of a case becomes a
+   ``diverged`` / ``error`` record and never stops the sweep;
+3. writes each finished case atomically as ``cases/<hash>.json`` (write, fsync,
+   rename), keyed by a SHA-256 of the case's complete inputs; a sweep started
+   again skips every case whose record exists;
+4. rebuilds the table from the records in case-id order (never in completion
+   order): ``results.csv`` (and ``results.parquet`` with pyarrow), the ranking
+   of the points, the metric maps and ranking plots, ``sweep.json`` (counts,
+   timing) and ``sweep.toml`` (the definition, self-contained).
+
+Two models evaluate a case: ``closed-loop`` (the MuJoCo simulation with the
+controller, :func:`bbw_mj.sim.simulate`) and ``quasi-static`` (no simulation:
+rigid-body inverse dynamics along the desired trajectory with incompressible
+oil and the steady valve law, :func:`quasi_static_metrics`; milliseconds per
+case, for screening).  The objective used for ranking and optimization is
+:class:`Objective` (docs/geometry.md).
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+from typing import Any
+
+from bbw_mj.errors import ParameterError, SimulationDiverged
+from bbw_mj.feel.profile import FeelProfile, feel_profile_from_toml_table
+from bbw_mj.params.scenarios import scenario_from_table
+from bbw_mj.params.testbed import Testbed, testbed_from_table
+from bbw_mj.physics.kinematics import linkage_figures
+from bbw_mj.runs.spec import run_spec_for
+from bbw_mj.studies.sweep.definition import CaseTask
+from bbw_mj.studies.sweep.quasi_static import quasi_static_metrics
+
+# --------------------------------------------------------------------------------------
+# One case
+# --------------------------------------------------------------------------------------
+_CACHE: dict[str, Any] = {}
+
+
+def _cached(kind: str, table: dict, build):
+    key = kind + json.dumps(table, sort_keys=True)
+    obj = _CACHE.get(key)
+    if obj is None:
+        if len(_CACHE) > 64:
+            _CACHE.clear()
+        obj = _CACHE[key] = build(table)
+    return obj
+
+
+def check_case(task: CaseTask) -> tuple[Testbed | None, FeelProfile | None, dict | None]:
+    """Validate a case without simulating: (testbed, feel, None) or (None, None, record)."""
+    try:
+        base = _cached("testbed", task.base, testbed_from_table)
+        feel = _cached("feel", task.feel, feel_profile_from_toml_table)
+        testbed = base.replace(**task.changes)
+        if feel.s_max > testbed.geometry.travel_max + 1e-12:
+            raise ParameterError("feel.s_max", feel.s_max,
+                                 f"<= geometry.travel_max = {testbed.geometry.travel_max:g} m",
+                                 f"profile '{feel.name}' needs more travel than the "
+                                 "testbed serves")
+        return testbed, feel, None
+    except ParameterError as err:
+        return None, None, _record(task, "invalid", str(err), {}, {}, None, 0.0)
+
+
+def _record(task: CaseTask, status, reason, figures, metrics, log, wall) -> dict:
+    rec = {"hash": task.case_hash, "status": status, "reason": reason, "figures": figures,
+           "metrics": metrics, "log": log, "wall_s": wall}
+    return json.loads(json.dumps(rec))      # exactly what a reread record holds
+
+
+def evaluate_case(task: CaseTask) -> dict:
+    """Run one case; return its record (never raises for a failing case).
+
+    The record: hash, status ('ok', 'invalid', 'diverged', 'error'), reason,
+    figures (:func:`linkage_figures`), metrics (SI, keys of :mod:`bbw_mj.metrics`),
+    log (MCAP path or None) and wall_s (the only field that is not a pure function
+    of the inputs; it is kept out of the results table).
+    """
+    t0 = time.perf_counter()
+    testbed, feel, invalid = check_case(task)
+    if invalid is not None:
+        return invalid
+    figures = linkage_figures(testbed)
+    log = None
+    try:
+        scenario = _cached("scenario", task.scenario, scenario_from_table)
+        if task.model == "quasi-static":
+            metrics = quasi_static_metrics(testbed, feel, scenario, duration=task.duration_s,
+                                           control_period=task.control_period)
+        else:
+            spec = run_spec_for(testbed, feel, scenario, controller=task.controller,
+                                setting=task.setting, control_period=task.control_period,
+                                physics_step=task.physics_step, duration=task.duration,
+                                seed=task.seed)
+            if task.log_dir is not None:
+                from bbw_mj.runs.execute import execute
+                # The log names the case, not the worker's command line: a case's
+                # log is the same file whichever executor ran it.
+                out = execute(spec, task.log_dir, plots=False,
+                              argv=["bbw-mj", "sweep", "case", task.case_hash])
+                metrics, log = out.metrics, str(out.log)
+            else:
+                from bbw_mj.loop.simulate import simulate
+                result = simulate(spec.testbed, spec.feel, spec.scenario,
+                                  spec.build_controller(), control_period=spec.control_period,
+                                  physics_step=spec.physics_step, sensors=spec.sensors,
+                                  duration=spec.duration, controller_testbed=spec.controller_model,
+                                  record=False)
+                metrics = result.metrics
+        status, reason = "ok", ""
+    except SimulationDiverged as err:
+        status, reason, metrics = "diverged", str(err), {}
+        if task.log_dir is not None:
+            log = str(Path(task.log_dir) / "run.mcap")
+    except ParameterError as err:
+        status, reason, metrics = "invalid", str(err), {}
+    except Exception as err:  # noqa: BLE001 - a failing case is recorded, never fatal
+        status, reason, metrics = "error", f"{type(err).__name__}: {err}", {}
+    return _record(task, status, reason, figures, metrics, log, time.perf_counter() - t0)
