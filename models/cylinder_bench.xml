@@ -2,8 +2,9 @@
   Isolated validation bench: the testbed's differential cylinder and servo
   valve driving a mass on a slide with viscous damping, no lever (as fluid-power
   tools validate a component on its own). x = piston axis, SI units.
-  bbw_mj.model.build_bench_spec sets the stroke, friction, masses and the
-  actuator from a testbed's parameters; the values here are its defaults.
+  bbw_mj.rig.spec.build_bench_spec sets the stroke, friction, masses and the
+  actuator from a testbed's parameters; the values here are its defaults.  The
+  class names match models/testbed.xml, whose cylinder this is.
 -->
 <mujoco model="bbw_cylinder_bench">
   <compiler angle="radian" inertiafromgeom="false" autolimits="true"/>
@@ -13,10 +14,20 @@
 
   <default>
     <default class="bench">
+      <!-- Visual geoms only: no contacts, no mass (inertials are explicit). -->
       <geom contype="0" conaffinity="0" density="0"/>
-      <joint type="slide" axis="1 0 0" limited="true" solreflimit="0.0002 1"
-             solimplimit="0.9999 0.9999 0.0001" damping="400" frictionloss="40"
-             solreffriction="0.0002 1" solimpfriction="0.9999 0.9999 0.0001"/>
+      <default class="stiff">
+        <!-- As in models/testbed.xml: solref = (time constant 2e-4 s, damping
+             ratio 1), solimp = (dmin 0.9999, dmax 0.9999, width 1e-4 m,
+             midpoint 0.5, power 2) for the end stops and the dry friction. -->
+        <joint solreflimit="0.0002 1" solimplimit="0.9999 0.9999 0.0001 0.5 2"
+               solreffriction="0.0002 1" solimpfriction="0.9999 0.9999 0.0001 0.5 2"/>
+        <default class="piston">
+          <!-- Stroke end stops; seal friction eq. (3): a_f = 400 N s/m as joint
+               damping, b_f = 40 N as frictionloss. -->
+          <joint type="slide" axis="1 0 0" limited="true" damping="400" frictionloss="40"/>
+        </default>
+      </default>
     </default>
   </default>
 
@@ -26,7 +37,7 @@
     </body>
     <!-- Piston + load: m_piston 0.35 kg + load 5 kg by default. -->
     <body name="piston" childclass="bench">
-      <joint name="piston_slide" range="0 0.055"/>
+      <joint name="piston_slide" class="piston" range="0 0.055"/>
       <inertial pos="0 0 0" mass="5.35" diaginertia="1e-6 1e-6 1e-6"/>
       <geom type="box" size="0.02 0.02 0.02" rgba="0.3 0.3 0.8 1"/>
     </body>

@@ -2,9 +2,11 @@
   bbw-mj pedal-simulator testbed (the rig), MuJoCo Menagerie style.
 
   Frame: x forward (the driver's push), z up, y = hinge axes. SI units, radians.
-  Values are the reference testbed of shared/reference-testbed.md; bbw_mj.model
-  rebuilds every number below from a parameter file with MjSpec, so this file
-  is the structure (names, classes, tree) plus readable defaults.
+  Values are the reference testbed of shared/reference-testbed.md;
+  bbw_mj.rig.spec.build_spec rebuilds every geometric and inertial number below
+  from a parameter file with MjSpec, so this file is the structure (names,
+  classes, tree) plus readable defaults.  The constraint softness lives only in
+  the default class "stiff" below and is not overwritten.
 
   The pedal hangs from hinge O (world origin); pushing turns it by phi > 0.
   The rod eye E sits on the lever at r1; the cylinder barrel swings about its
@@ -31,14 +33,23 @@
       <default class="hinge">
         <joint type="hinge" axis="0 -1 0" limited="false"/>
       </default>
-      <default class="piston">
-        <!-- End stops of the stroke: hard limits (steel on steel).
-             Seal friction, eq. (3): viscous a_f = 400 N s/m as joint damping
-             (integrated implicitly), Coulomb b_f = 40 N as MuJoCo's dry
-             frictionloss constraint, which sticks below b_f. -->
-        <joint type="slide" axis="1 0 0" limited="true" solreflimit="0.0002 1"
-               solimplimit="0.9999 0.9999 0.0001" damping="400" frictionloss="40"
-               solreffriction="0.0002 1" solimpfriction="0.9999 0.9999 0.0001"/>
+      <default class="stiff">
+        <!-- Constraint softness of the steel parts: the loop closure (equality),
+             the stroke's end stops (joint limit) and the seal's dry friction
+             (frictionloss).  solref = (time constant 2e-4 s = 20 physics steps
+             at 10 us, damping ratio 1); solimp = (dmin 0.9999, dmax 0.9999,
+             width 1e-4 m, midpoint 0.5, power 2).  Residual loop gap 0.015 um
+             at 2 kN (docs/model.md, tests/test_model.py::test_loop_gap_under_2kN). -->
+        <equality solref="0.0002 1" solimp="0.9999 0.9999 0.0001 0.5 2"/>
+        <joint solreflimit="0.0002 1" solimplimit="0.9999 0.9999 0.0001 0.5 2"
+               solreffriction="0.0002 1" solimpfriction="0.9999 0.9999 0.0001 0.5 2"/>
+        <default class="piston">
+          <!-- End stops of the stroke: hard limits (steel on steel).
+               Seal friction, eq. (3): viscous a_f = 400 N s/m as joint damping
+               (integrated implicitly), Coulomb b_f = 40 N as MuJoCo's dry
+               frictionloss constraint, which sticks below b_f. -->
+          <joint type="slide" axis="1 0 0" limited="true" damping="400" frictionloss="40"/>
+        </default>
       </default>
       <default class="lever">
         <geom type="capsule" size="0.006" rgba="0.25 0.3 0.35 1"/>
@@ -92,16 +103,15 @@
   </worldbody>
 
   <equality>
-    <!-- Loop closure rod eye <-> rod end. Stiff: residual gap < 10 um at 2 kN
-         rod force (measured in tests/test_model.py, docs/model.md). -->
-    <connect name="rod_linkage" site1="rod_eye" site2="rod_end"
-             solref="0.0002 1" solimp="0.9999 0.9999 0.0001"/>
+    <!-- Loop closure rod eye <-> rod end, softness of class "stiff": residual
+         gap < 10 um at 2 kN rod force (tests/test_model.py, docs/model.md). -->
+    <connect name="rod_linkage" class="stiff" site1="rod_eye" site2="rod_end"/>
   </equality>
 
   <actuator>
     <!-- The hydraulic cylinder on the piston slide. Its activation states are
          the chamber pressures [p1, p2] in Pa (actdim 4 adds the spool position
-         and velocity when spool dynamics are on); bbw_mj/plant.py integrates
+         and velocity when spool dynamics are on); bbw_mj/rig/plant.py integrates
          them (mjcb_act_dyn) and returns the force p1 A1 - p2 A2 (mjcb_act_bias).
          ctrl = valve command U in [-1, 1]. -->
     <general name="cylinder" joint="piston_slide" dyntype="user" actdim="2"
@@ -122,7 +132,8 @@
 
   <keyframe>
     <!-- Rest pose: pedal up, loop closed, piston at s_k0 = 0.048 m; chamber
-         pressures balanced with p2 at mid supply (bbw_mj.hydraulics.rest_pressures). -->
+         pressures balanced with p2 at mid supply
+         (bbw_mj.physics.hydraulics.rest_pressures). -->
     <key name="rest" qpos="0 0 0.048" act="3483118.762 5075000"/>
   </keyframe>
 </mujoco>

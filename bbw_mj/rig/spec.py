@@ -1,8 +1,12 @@
-"""Build the MuJoCo testbed from parameters with MjSpec, and look names up.
+"""Build the rig (models/testbed.xml) and the cylinder bench (models/cylinder_bench.xml)
+from a :class:`~bbw_mj.params.testbed.Testbed` with MjSpec.
 
-The MJCF in models/ gives the structure; :func:`build_spec` overwrites every
-number from a :class:`~bbw_mj.params.Testbed` (no XML templating), so a sweep
-is a ``Testbed.replace`` away.
+The MJCF gives the structure; :func:`build_spec` and :func:`build_bench_spec`
+overwrite every geometric, inertial and friction number from the parameters
+(no XML templating), so a variant is a ``Testbed.replace`` away.  The
+constraint softness (solref/solimp of the loop closure, the end stops and the
+dry friction) is not a parameter: it stays as the MJCF default class
+``stiff`` sets it (:func:`constraint_softness` reads it back).
 """
 
 from __future__ import annotations
@@ -16,12 +20,8 @@ from bbw_mj.params.testbed import Testbed, models_dir
 from bbw_mj.physics.hydraulics import rest_pressures
 from bbw_mj.physics.kinematics import PISTON_INERTIA_CM, LeverKinematics
 
-#: Loop-closure and end-stop constraint softness (solref time constant s,
-#: damping ratio; solimp dmin, dmax, width m).  Measured in docs/model.md.
-LOOP_SOLREF = (2e-4, 1.0)
-
-
-LOOP_SOLIMP = (0.9999, 0.9999, 1e-4, 0.5, 2.0)
+#: The MJCF default class holding the constraint softness of the steel parts.
+STIFF_CLASS = "stiff"
 
 
 def rig_xml_path() -> Path:
@@ -79,10 +79,6 @@ def build_spec(testbed: Testbed, *, scene: bool = False,
     spec.geom("rod").size = [c.rod / 2, 0, 0]
     configure_cylinder(spec, testbed)
 
-    loop = spec.equalities[0]
-    loop.solref = list(LOOP_SOLREF)
-    loop.solimp = list(LOOP_SOLIMP)
-
     spec.key("rest").qpos = [0.0, 0.0, g.s_k0]
     spec.key("rest").act = rest_activation(testbed)
     return spec
@@ -95,21 +91,18 @@ def rest_activation(testbed: Testbed) -> list[float]:
 
 
 def configure_cylinder(spec: mujoco.MjSpec, testbed: Testbed) -> None:
-    """Stroke, end stops, seal friction and the ``cylinder`` actuator from parameters.
+    """Stroke, seal friction and the ``cylinder`` actuator from parameters.
 
-    Shared by the pedal rig and the isolated cylinder bench.
+    Shared by the pedal rig and the isolated cylinder bench; the end stops' and
+    the dry friction's softness come from the joint's MJCF class.
     """
     c, fr = testbed.cylinder, testbed.friction
     slide = spec.joint("piston_slide")
     slide.range = [0.0, c.stroke]
-    slide.solref_limit = list(LOOP_SOLREF)
-    slide.solimp_limit = list(LOOP_SOLIMP)
     # Eq. (3) in the plant: viscous part as joint damping, Coulomb part as
     # MuJoCo's frictionloss constraint (real sticking below b_f).
     slide.damping = [fr.viscous, 0.0, 0.0]
     slide.frictionloss = fr.coulomb
-    slide.solref_friction = list(LOOP_SOLREF)
-    slide.solimp_friction = list(LOOP_SOLIMP)
     act = spec.actuator("cylinder")
     act.actdim = 4 if testbed.valve.spool_dynamics else 2
 
@@ -138,6 +131,16 @@ def build_bench_spec(testbed: Testbed, *, load_mass: float = 5.0,
     spec.key("rest").qpos = [s0]
     spec.key("rest").act = rest_activation(testbed)
     return spec
+
+
+def constraint_softness(spec: mujoco.MjSpec) -> tuple[tuple[float, ...], tuple[float, ...]]:
+    """(solref, solimp) of the loop closure as the spec's MJCF class ``stiff`` sets them.
+
+    solref = (time constant s, damping ratio); solimp = (dmin, dmax, width m,
+    midpoint, power).  The end stops and the dry friction use the same values.
+    """
+    eq = spec.find_default(STIFF_CLASS).equality
+    return tuple(map(float, eq.solref)), tuple(map(float, eq.solimp))
 
 
 def build_model(testbed: Testbed, **kwargs) -> mujoco.MjModel:
