@@ -134,13 +134,14 @@ def build_bench_spec(testbed: Testbed, *, load_mass: float = 5.0,
 
 
 def constraint_softness(spec: mujoco.MjSpec) -> tuple[tuple[float, ...], tuple[float, ...]]:
-    """(solref, solimp) of the loop closure as the spec's MJCF class ``stiff`` sets them.
+    """(solref, solimp) of the steel parts as the spec's MJCF class ``stiff`` sets them.
 
     solref = (time constant s, damping ratio); solimp = (dmin, dmax, width m,
-    midpoint, power).  The end stops and the dry friction use the same values.
+    midpoint, power).  Read from the end stops (rig and bench); the rig's loop
+    closure and the dry friction carry the same values.
     """
-    eq = spec.find_default(STIFF_CLASS).equality
-    return tuple(map(float, eq.solref)), tuple(map(float, eq.solimp))
+    joint = spec.find_default(STIFF_CLASS).joint
+    return tuple(map(float, joint.solref_limit)), tuple(map(float, joint.solimp_limit))
 
 
 def build_model(testbed: Testbed, **kwargs) -> mujoco.MjModel:
