@@ -1,4 +1,12 @@
-"""Testbed parameters: frozen SI dataclasses loaded from TOML (models/testbeds/).
+"""Testbed parameters: frozen SI dataclasses loaded from TOML (models/testbeds/), validated.
+
+:class:`Testbed` groups :class:`Geometry`, :class:`Inertia`, :class:`Cylinder`,
+:class:`Fluid`, :class:`Valve` and :class:`SealFriction`; every field is declared
+with its unit and range (:mod:`bbw_mj.params.fields`), and a testbed is checked
+as a whole when built, the linkage over the whole travel included
+(:func:`check_linkage`, on the closed-form geometry of :mod:`bbw_mj.linkage`).
+:func:`load_testbed` reads a built-in name or a file, :func:`testbed_from_table`
+a parsed table; errors name the file and the field.
 
 Sign convention and default values: ``shared/reference-testbed.md`` and
 ``docs/model.md``.  x points forward (the driver's push), z up (MJCF); the pedal
@@ -16,6 +24,9 @@ import typing
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
+
+from bbw_mj import linkage
 from bbw_mj.errors import ParameterError
 from bbw_mj.params.fields import check_fields, option, quantity
 from bbw_mj.params.toml import from_toml_table, load_toml
@@ -171,7 +182,7 @@ class SealFriction:
 
 @dataclass(frozen=True)
 class Testbed:
-    """A complete testbed. Hydraulics are added in :mod:`bbw_mj.hydraulics`."""
+    """A complete testbed (equations: :mod:`bbw_mj.physics.hydraulics`, ``.kinematics``)."""
 
     name: str = option("short name of this testbed, used in logs and plots")
     geometry: Geometry
@@ -198,14 +209,49 @@ class Testbed:
                 "geometry.l_c0", g.l_c0, f"l_c0 > s_k0 + stroke = {g.s_k0 + c.stroke:g} m",
                 "the closed (rod fully in) eye-to-eye length l_c0 − s_k0 must exceed the "
                 "stroke: no real cylinder of that stroke fits")
-        # Linkage checks over the whole travel range (import here: kinematics
-        # depends on this module's types).
-        from bbw_mj.physics.kinematics import check_linkage
         check_linkage(self)
 
     def replace(self, **changes: float) -> "Testbed":
         """A copy with dotted fields changed, e.g. ``replace(**{"geometry.r1": 0.08})``."""
         return replace_fields(self, changes)
+
+
+#: Largest accepted pedal ratio r2/|J| over the travel.  Beyond it the linkage is
+#: close to a dead point: rod force and effective mass (∝ ratio²) grow without
+#: bound, and the soft loop closure's error in the effective mass passes 1 %
+#: (docs/model.md).  Production brake pedals have ratios of about 3 to 7.
+MAX_PEDAL_RATIO = 12.0
+
+
+def check_linkage(testbed: Testbed, samples: int = 2001) -> None:
+    """Reject geometries whose linkage cannot serve the travel range.
+
+    Over φ in [0, φ_max]: the piston must stay strictly inside the stroke, and
+    J = ds_k/dφ must stay negative and clear of a dead point.
+    """
+    g, cyl = testbed.geometry, testbed.cylinder
+    phi = np.linspace(0.0, g.phi_max, samples)
+    cx, cz = linkage.mount(g.r1, g.alpha, g.l_c0, np)
+    d, J, _, _ = linkage.terms(phi, g.r1, cx, cz, np)
+    s_k = d - linkage.closed_length(g.l_c0, g.s_k0)
+    # A dead point: |J| small against the lever arm (rod force grows without bound).
+    dead = g.r2 / MAX_PEDAL_RATIO
+    if np.any(J >= -dead):
+        i = int(np.argmax(J >= -dead))
+        raise ParameterError(
+            "geometry", f"ds_k/dφ = {J[i]:.4g} m/rad at travel {g.r2 * phi[i]:.4g} m",
+            f"ds_k/dφ < −r2/{MAX_PEDAL_RATIO:g} = −{dead:.4g} m/rad over the travel range "
+            f"(pedal ratio r2/|J| <= {MAX_PEDAL_RATIO:g})",
+            "the linkage passes through (or near) a dead point, or pushing the pedal "
+            "does not push the rod in (mount the cylinder in front of the pedal)")
+    if np.any(s_k <= 0.0) or np.any(s_k >= cyl.stroke):
+        i = int(np.argmax((s_k <= 0.0) | (s_k >= cyl.stroke)))
+        end = "fully retracted end stop (s_k = 0)" if s_k[i] <= 0 else \
+            f"fully extended end stop (s_k = L = {cyl.stroke:g} m)"
+        raise ParameterError(
+            "geometry", f"s_k = {s_k[i]:.4g} m at travel {g.r2 * phi[i]:.4g} m",
+            f"0 < s_k(φ) < stroke over travel [0, {g.travel_max:g}] m",
+            f"the rod eye cannot reach the cylinder within the stroke: the piston hits the {end}")
 
 
 def replace_fields(obj, changes: dict):

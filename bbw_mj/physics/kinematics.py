@@ -1,13 +1,10 @@
-"""Exact planar kinematics of the lever / inclined-cylinder linkage (pure numpy).
+"""The lever / inclined-cylinder linkage as physics: effective mass, forces, pedal ratio.
 
-Coordinates (x forward, z up), see :mod:`bbw_mj.params`:
-E(φ) = r1·(sin φ, −cos φ) is the rod eye, C the fixed cylinder mount,
-w = E − C, d = |w| the eye-to-eye length and the piston position
-s_k(φ) = d(φ) − (l_c0 − s_k0).  With E'' = −E and E·E' = 0 the derivatives are
-
-    d'   = w·E'/d                              = J(φ)   (ds_k/dφ, < 0)
-    d''  = (r1² − w·E − d'²)/d                 = J'(φ)
-    d''' = −d'·(1 + 3·d''/d)                   = J''(φ)
+:class:`LeverKinematics` maps the pedal angle φ to the piston coordinate s_k and
+back with the closed-form geometry of :mod:`bbw_mj.linkage` (rod eye E(φ),
+mount C, eye-to-eye length d, J = d' = ds_k/dφ and its derivatives, the
+cylinder's swing rate θ'): a plain float φ takes the ``math`` fast path (the
+simulation loop; the last φ's terms are kept), an array the ``numpy`` path.
 
 The effective mass is the generalized inertia of the one-DOF linkage in the
 piston coordinate, from the kinetic energy T = ½·M_φ·φ̇² (docs/model.md):
@@ -17,6 +14,11 @@ piston coordinate, from the kinetic energy T = ½·M_φ·φ̇² (docs/model.md):
 
 θ being the cylinder's swing angle.  The paper's m(φ) = m_piston + I_pedal/J²
 (eq. 2) is this without the swing term (a ≈0.4 % difference on the default rig).
+
+:func:`linkage_figures` gives a testbed's pedal ratios, stroke use and mount
+(keys :data:`FIGURE_KEYS`) for sweeps and comparisons.  Whether a geometry can
+serve its travel at all is checked when the testbed is built
+(:func:`bbw_mj.params.testbed.check_linkage`).
 """
 
 from __future__ import annotations
@@ -26,18 +28,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from bbw_mj.errors import ParameterError
+from bbw_mj import linkage
 from bbw_mj.params.testbed import Testbed
 
 #: Inertia of the piston about its own centre of mass, kg·m² (the MJCF uses it too).
 PISTON_INERTIA_CM = 1e-8
-
-
-#: Largest accepted pedal ratio r2/|J| over the travel.  Beyond it the linkage is
-#: close to a dead point: rod force and effective mass (∝ ratio²) grow without
-#: bound, and the soft loop closure's error in the effective mass passes 1 %
-#: (docs/model.md).  Production brake pedals have ratios of about 3 to 7.
-MAX_PEDAL_RATIO = 12.0
 
 
 @dataclass(frozen=True)
@@ -54,6 +49,10 @@ class LeverKinematics:
     I_swing: float  # barrel about C plus piston about its own centre, kg·m²
 
     def __post_init__(self):
+        # The mount C for each math module (both round like the per-call forms).
+        object.__setattr__(self, "_mount_math", linkage.mount(self.r1, self.alpha, self.l_c0))
+        object.__setattr__(self, "_mount_np", linkage.mount(self.r1, self.alpha, self.l_c0, np))
+        object.__setattr__(self, "_closed", linkage.closed_length(self.l_c0, self.s_k0))
         # The last scalar φ's terms: the loop asks for several quantities at one φ.
         object.__setattr__(self, "_last", (math.nan, None))
 
@@ -67,60 +66,40 @@ class LeverKinematics:
     @property
     def mount(self) -> np.ndarray:
         """Cylinder mount C = E(0) + l_c0·(cos α, −sin α), (x, z) in m."""
-        return np.array([self.l_c0 * np.cos(self.alpha),
-                         -self.r1 - self.l_c0 * np.sin(self.alpha)])
+        return np.array(self._mount_np)
 
     @property
     def closed_length(self) -> float:
         """Eye-to-eye length at s_k = 0 (rod fully in), m."""
-        return self.l_c0 - self.s_k0
+        return self._closed
 
     def rod_eye(self, phi):
         """E(φ) = r1·(sin φ, −cos φ), (x, z) in m; phi may be an array."""
-        phi = np.asarray(phi, dtype=float)
-        return np.stack([self.r1 * np.sin(phi), -self.r1 * np.cos(phi)], axis=-1)
+        return np.stack(linkage.lever_point(np.asarray(phi, dtype=float), self.r1, np), axis=-1)
 
     def pad(self, phi):
         """Pad point r2·(sin φ, −cos φ), (x, z) in m."""
-        phi = np.asarray(phi, dtype=float)
-        return np.stack([self.r2 * np.sin(phi), -self.r2 * np.cos(phi)], axis=-1)
+        return np.stack(linkage.lever_point(np.asarray(phi, dtype=float), self.r2, np), axis=-1)
 
     def _terms(self, phi):
         """(d, d', d'', θ') at φ; plain floats for a scalar φ (the loop's fast path)."""
         if isinstance(phi, (float, int)):        # np.float64 is a float
             return self._terms_scalar(float(phi))
-        phi = np.asarray(phi, dtype=float)
-        sp, cp = np.sin(phi), np.cos(phi)
-        cx, cz = self.mount
-        ex, ez = self.r1 * sp, -self.r1 * cp        # E
-        dex, dez = self.r1 * cp, self.r1 * sp       # E'
-        wx, wz = ex - cx, ez - cz
-        d = np.hypot(wx, wz)
-        d1 = (wx * dex + wz * dez) / d
-        d2 = (self.r1 ** 2 - (wx * ex + wz * ez) - d1 ** 2) / d
-        theta1 = (wx * dez - wz * dex) / d ** 2     # swing rate dθ/dφ
-        return d, d1, d2, theta1
+        cx, cz = self._mount_np
+        return linkage.terms(np.asarray(phi, dtype=float), self.r1, cx, cz, np)
 
     def _terms_scalar(self, phi: float):
         last_phi, last = self._last
         if phi == last_phi:
             return last
-        terms = self._terms_math(phi)
+        cx, cz = self._mount_math
+        terms = linkage.terms(phi, self.r1, cx, cz, math)
         object.__setattr__(self, "_last", (phi, terms))
         return terms
 
     def _terms_math(self, phi: float):
-        sp, cp = math.sin(phi), math.cos(phi)
-        r1, a = self.r1, self.alpha
-        cx, cz = self.l_c0 * math.cos(a), -r1 - self.l_c0 * math.sin(a)
-        ex, ez = r1 * sp, -r1 * cp
-        dex, dez = r1 * cp, r1 * sp
-        wx, wz = ex - cx, ez - cz
-        d = math.hypot(wx, wz)
-        d1 = (wx * dex + wz * dez) / d
-        d2 = (r1 * r1 - (wx * ex + wz * ez) - d1 * d1) / d
-        theta1 = (wx * dez - wz * dex) / (d * d)
-        return d, d1, d2, theta1
+        cx, cz = self._mount_math
+        return linkage.terms(phi, self.r1, cx, cz, math)
 
     # -- piston coordinate --------------------------------------------------
     def eye_to_eye(self, phi):
@@ -138,8 +117,7 @@ class LeverKinematics:
     def jacobian_derivatives(self, phi):
         """(J, dJ/dφ, d²J/dφ²) in m/rad, m/rad², m/rad³."""
         d, d1, d2, _ = self._terms(phi)
-        d3 = -d1 * (1.0 + 3.0 * d2 / d)
-        return d1, d2, d3
+        return d1, d2, linkage.third_derivative(d, d1, d2)
 
     def cylinder_swing_rate(self, phi):
         """dθ/dφ of the cylinder axis angle θ, rad/rad."""
@@ -152,7 +130,7 @@ class LeverKinematics:
     def piston_derivatives(self, phi, phi_d, phi_dd, phi_ddd):
         """Pedal angle and its first three derivatives → (s_k, ṡ_k, s̈_k, s⃛_k)."""
         d, J, J1, _ = self._terms(phi)
-        J2 = -J * (1.0 + 3.0 * J1 / d)
+        J2 = linkage.third_derivative(d, J, J1)
         s = d - self.closed_length
         v = J * phi_d
         a = J * phi_dd + J1 * phi_d ** 2
@@ -206,37 +184,6 @@ class LeverKinematics:
     def transferred_force(self, pad_force, phi):
         """F_k = F_p·r2/J, N, along s_k (negative for a push: it retracts the rod)."""
         return np.asarray(pad_force) * self.r2 / self.jacobian(phi)
-
-
-def check_linkage(testbed, samples: int = 2001) -> None:
-    """Reject geometries whose linkage cannot serve the travel range.
-
-    Over φ in [0, φ_max]: the piston must stay strictly inside the stroke, and
-    J = ds_k/dφ must stay negative and clear of a dead point.
-    """
-    kin = LeverKinematics.from_testbed(testbed)
-    g, cyl = testbed.geometry, testbed.cylinder
-    phi = np.linspace(0.0, g.phi_max, samples)
-    d, J, _, _ = kin._terms(phi)
-    s_k = d - kin.closed_length
-    # A dead point: |J| small against the lever arm (rod force grows without bound).
-    dead = g.r2 / MAX_PEDAL_RATIO
-    if np.any(J >= -dead):
-        i = int(np.argmax(J >= -dead))
-        raise ParameterError(
-            "geometry", f"ds_k/dφ = {J[i]:.4g} m/rad at travel {g.r2 * phi[i]:.4g} m",
-            f"ds_k/dφ < −r2/{MAX_PEDAL_RATIO:g} = −{dead:.4g} m/rad over the travel range "
-            f"(pedal ratio r2/|J| <= {MAX_PEDAL_RATIO:g})",
-            "the linkage passes through (or near) a dead point, or pushing the pedal "
-            "does not push the rod in (mount the cylinder in front of the pedal)")
-    if np.any(s_k <= 0.0) or np.any(s_k >= cyl.stroke):
-        i = int(np.argmax((s_k <= 0.0) | (s_k >= cyl.stroke)))
-        end = "fully retracted end stop (s_k = 0)" if s_k[i] <= 0 else \
-            f"fully extended end stop (s_k = L = {cyl.stroke:g} m)"
-        raise ParameterError(
-            "geometry", f"s_k = {s_k[i]:.4g} m at travel {g.r2 * phi[i]:.4g} m",
-            f"0 < s_k(φ) < stroke over travel [0, {g.travel_max:g}] m",
-            f"the rod eye cannot reach the cylinder within the stroke: the piston hits the {end}")
 
 
 def linkage_figures(testbed: Testbed, samples: int = 501) -> dict[str, float]:
