@@ -16,8 +16,10 @@ from bbw_mj.signals import Command, Measurement, Reference
 class Controller(Protocol):
     """What the simulation loop needs from a controller."""
 
-    name: str
+    name: str      #: the registry name (controllers.registry), logged with every run
     period: float  #: s, the control period it was designed for
+    model: object  #: its own Testbed (the reference generator maps with it), or None
+    config: object  #: its configuration dataclass (logged as params), or None
 
     def reset(self, measurement: Measurement, reference: Reference) -> None:
         """Initialize internal states from the first sample."""

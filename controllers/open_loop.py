@@ -153,6 +153,7 @@ class OpenLoopValve:
     """Plays a valve program: U(t_k) saturated to [−1, 1], held for one period."""
 
     name = "open-loop"
+    config = None    #: the program is the configuration (logged as the controller's terms)
 
     def __init__(self, period: float, program):
         self.period = float(period)

@@ -127,8 +127,8 @@ def test_cli_optimize(tmp_path, capsys):
     from bbw_mj.cli.main import main
     d = _problem()
     table = d.to_table()
-    from bbw_mj.studies.sweep.runner import _tomlable
-    (tmp_path / "p.toml").write_text(tomli_w.dumps(_tomlable(table)))
+    from bbw_mj.params.toml import tomlable
+    (tmp_path / "p.toml").write_text(tomli_w.dumps(tomlable(table)))
     rc = main(["optimize", str(tmp_path / "p.toml"), "--workers", "0", "--maxiter", "3",
                "--popsize", "5", "--out", str(tmp_path / "o"), "--quiet"])
     out = capsys.readouterr().out

@@ -1,26 +1,45 @@
-"""The ``bbw-mj`` command line: the only module that parses arguments, opens files or prints."""
+"""Arguments, output rows and checks shared by the command families of ``bbw-mj``."""
 
 from __future__ import annotations
 
 import argparse
+import math
+import sys
+
+from bbw_mj.errors import ParameterError
 
 
-def _add_testbed_arg(p: argparse.ArgumentParser) -> None:
+def add_testbed_arg(p: argparse.ArgumentParser) -> None:
     p.add_argument("--testbed", default="reference", metavar="NAME_OR_FILE",
                    help="built-in testbed name (models/testbeds/NAME.toml) or a TOML file "
                         "(default: %(default)s)")
 
 
-def _print_rows(rows) -> None:
+def add_controller_args(p: argparse.ArgumentParser) -> None:
+    """--controller (the registry's closed-loop controllers) and --setting (the presets)."""
+    from bbw_mj.params.presets import SETTINGS
+    from controllers import FEEDBACK_CONTROLLERS
+    p.add_argument("--controller", default="feedback-linearization",
+                   choices=FEEDBACK_CONTROLLERS, help="(default: %(default)s)")
+    p.add_argument("--setting", choices=SETTINGS, default="ideal",
+                   help="realistic: 12-bit potentiometer, 0.1 %% FS pressure noise, 150 Hz "
+                        "spool, ±10 %% model error (docs/control.md)")
+
+
+def print_rows(rows) -> None:
+    """Print (name, value, unit) rows as an aligned table."""
     width = max(len(r[0]) for r in rows)
     for name, value, unit in rows:
         print(f"  {name:<{width}}  {value} {unit}".rstrip())
 
 
-def _period(rate_hz: float) -> float:
-    import math
-
-    from bbw_mj.errors import ParameterError
+def control_period(rate_hz: float) -> float:
+    """The control period, s, of ``--control-rate`` (10 Hz … 1 MHz)."""
     if not (math.isfinite(rate_hz) and 10.0 <= rate_hz <= 1e6):
         raise ParameterError("--control-rate", rate_hz, "10 <= rate <= 1e6 Hz")
     return 1.0 / rate_hz
+
+
+def show_progress(args) -> bool:
+    """A progress bar only on an interactive terminal and without --quiet."""
+    return sys.stderr.isatty() and not args.quiet

@@ -1,7 +1,7 @@
 """The ``compare``, ``sweep`` and ``optimize`` subcommands of ``bbw-mj`` (docs/geometry.md).
 
-``register(subparsers)`` adds them to the parser of :mod:`bbw_mj.cli`; errors are
-:class:`~bbw_mj.errors.BbwError` subclasses, which ``cli.main`` prints as one
+``register(subparsers)`` adds them to the parser of :mod:`bbw_mj.cli.main`; errors are
+:class:`~bbw_mj.errors.BbwError` subclasses, which it prints as one
 line (exit 2).
 """
 
@@ -11,6 +11,8 @@ import argparse
 import dataclasses
 import sys
 from pathlib import Path
+
+from bbw_mj.cli.common import add_controller_args, print_rows, show_progress
 
 
 def _add_executor_args(p: argparse.ArgumentParser) -> None:
@@ -45,16 +47,6 @@ def _definition(args):
     changes = {k: v for k, v in (("model", args.model), ("duration", args.duration),
                                  ("physics_step", args.physics_step)) if v is not None}
     return dataclasses.replace(d, **changes) if changes else d
-
-
-def _show_progress(args) -> bool:
-    return sys.stderr.isatty() and not args.quiet
-
-
-def _print_rows(rows) -> None:
-    width = max(len(r[0]) for r in rows)
-    for name, value, unit in rows:
-        print(f"  {name:<{width}}  {value} {unit}".rstrip())
 
 
 def _point_text(fields, values: dict) -> str:
@@ -99,7 +91,7 @@ def cmd_sweep(args) -> int:
     try:
         print(f"sweep '{d.name}': {len(d.cases())} cases ({d.model}) on "
               f"{getattr(ex, 'description', type(ex).__name__)} -> {out}", file=sys.stderr)
-        r = run_sweep(d, out, ex, logs=args.logs, progress=_show_progress(args),
+        r = run_sweep(d, out, ex, logs=args.logs, progress=show_progress(args),
                       plots=not args.no_plots)
     finally:
         ex.shutdown(cancel_futures=True)
@@ -113,7 +105,7 @@ def cmd_sweep(args) -> int:
         rows.append(("best point", f"#{best['point_id']}: {_point_text(d.fields, best)}", ""))
         rows.append(("its objective J", f"{best['objective']:.6g}", ""))
     rows += [(k, str(v), "") for k, v in r.files.items()]
-    _print_rows(rows)
+    print_rows(rows)
     failed = [row for row in r.rows if row["status"] != "ok"]
     for row in failed[:10]:
         print(f"  case {row['case_id']} ({row['scenario']}) {row['status']}: {row['reason']}")
@@ -131,7 +123,7 @@ def cmd_optimize(args) -> int:
         print(f"optimize '{d.name}' over {', '.join(f.path for f in d.fields)} ({d.model}) "
               f"on {getattr(ex, 'description', type(ex).__name__)} -> {out}", file=sys.stderr)
         r = optimize(d, ex, out, maxiter=args.maxiter, popsize=args.popsize, tol=args.tol,
-                     seed=args.seed, polish=args.polish, progress=_show_progress(args))
+                     seed=args.seed, polish=args.polish, progress=show_progress(args))
     finally:
         ex.shutdown(cancel_futures=True)
     rows = [("best point", _point_text(d.fields, r.values), ""),
@@ -147,7 +139,7 @@ def cmd_optimize(args) -> int:
                          f"{m['p1_max_Pa'] / 1e5:.1f} bar / {m['peak_valve_command']:.3f} / "
                          f"{m['saturation_time_s'] * 1e3:.1f} ms", ""))
     rows += [(k, str(v), "") for k, v in r.files.items()]
-    _print_rows(rows)
+    print_rows(rows)
     print(f"  run it: bbw-mj run --testbed {r.files['testbed']}")
     return 0
 
@@ -163,9 +155,7 @@ def register(subparsers) -> None:
                         "(default: fast-apply)")
     p.add_argument("--feel", default="conventional", metavar="NAME_OR_FILE",
                    help="pedal-feel profile (default: %(default)s)")
-    p.add_argument("--controller", default="feedback-linearization",
-                   choices=("feedback-linearization", "pid"), help="(default: %(default)s)")
-    p.add_argument("--setting", choices=("ideal", "realistic"), default="ideal")
+    add_controller_args(p)
     p.add_argument("--duration", type=float, default=None, metavar="S",
                    help="simulated time, s (default: each scenario's)")
     p.add_argument("--physics-step", type=float, default=None, metavar="S",

@@ -1,29 +1,69 @@
-"""The ``bbw-mj`` command line: the only module that parses arguments, opens files or prints."""
+"""``bbw-mj run``: one scenario on one testbed; an MCAP log, ``summary.json`` and plots."""
 
 from __future__ import annotations
 
-import sys
-from pathlib import Path
+from bbw_mj.cli.common import (
+    add_controller_args,
+    add_testbed_arg,
+    control_period,
+    print_rows,
+    show_progress,
+)
+from bbw_mj.progress import ProgressBar
 
-from bbw_mj.cli.common import _period, _print_rows
+
+def register(sub) -> None:
+    p = sub.add_parser("run", help="run a scenario; write an MCAP log, summary.json and plots")
+    add_testbed_arg(p)
+    p.add_argument("--scenario", default="fast-apply", metavar="NAME_OR_FILE",
+                   help="built-in (fast-apply, slow-apply, panic-stop, ramp, sine) or a "
+                        ".csv force trace / .toml scenario (default: %(default)s)")
+    p.add_argument("--feel", default="conventional", metavar="NAME_OR_FILE",
+                   help="pedal-feel profile: built-in name or TOML file (default: %(default)s)")
+    add_controller_args(p)
+    p.add_argument("--out", default="runs/latest", metavar="DIR", help="output folder")
+    p.add_argument("--control-rate", type=float, default=10000.0, metavar="HZ",
+                   help="controller rate, Hz (default: %(default)g)")
+    p.add_argument("--physics-step", type=float, default=None, metavar="S",
+                   help="physics step, s (default: the model's, 1e-5)")
+    p.add_argument("--duration", type=float, default=None, metavar="S",
+                   help="simulated time, s (default: the scenario's)")
+    p.add_argument("--seed", type=int, default=1, help="sensor-noise seed (default: %(default)s)")
+    p.add_argument("--spool-hz", type=float, default=None, metavar="HZ",
+                   help="add spool dynamics at this natural frequency to the plant")
+    p.add_argument("--no-valve-compensation", action="store_true",
+                   help="do not compensate a known valve lag in the controller")
+    p.add_argument("--pot-bits", type=int, default=None, help="potentiometer resolution, bits")
+    p.add_argument("--pressure-noise", type=float, default=None, metavar="FRACTION",
+                   help="pressure-sensor noise, fraction of full scale")
+    p.add_argument("--force-noise", type=float, default=None, metavar="N",
+                   help="strain-gauge noise, N")
+    p.add_argument("--delay", type=int, default=None, choices=(0, 1),
+                   help="one-sample computation delay")
+    p.add_argument("--from", dest="from_log", default=None, metavar="LOG",
+                   help="rerun the case recorded in LOG (bit for bit)")
+    p.add_argument("--no-plots", action="store_true", help="skip the review plots")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_run)
 
 
-class ProgressBar:
-    """A tqdm progress bar as a loop sink (simulated seconds)."""
+
+class LoopProgress:
+    """A loop sink that shows simulated seconds on a :class:`~bbw_mj.progress.ProgressBar`."""
 
     def __init__(self):
         self.bar = None
 
     def start(self, info):
-        from tqdm import tqdm
         self.period = info["control_period"]
         self.every = max(1, int(round(0.01 / self.period)))
-        self.bar = tqdm(total=round(info["duration"], 6), unit="sim-s", desc="simulating",
-                        bar_format="{l_bar}{bar}| {n:.2f}/{total:.2f} s [{elapsed}<{remaining}]")
+        self.bar = ProgressBar(round(info["duration"], 6), unit="sim-s", desc="simulating",
+                               bar_format="{l_bar}{bar}| {n:.2f}/{total:.2f} s "
+                                          "[{elapsed}<{remaining}]")
 
     def sample(self, index, values, terms):
         if index % self.every == 0 and index:
-            self.bar.update(self.every * self.period)
+            self.bar.advance(self.every * self.period)
 
     def finish(self, status, message=""):
         if self.bar is not None:
@@ -31,53 +71,39 @@ class ProgressBar:
 
 
 def _spec_from_args(args):
+    import dataclasses
+
     from bbw_mj.feel.profile import load_feel_profile
-    from bbw_mj.params import presets
     from bbw_mj.params.scenarios import load_scenario
-    from bbw_mj.params.sensors import SensorConfig
     from bbw_mj.params.testbed import load_testbed
-    from bbw_mj.runs.spec import RunSpec
+    from bbw_mj.runs.spec import RunSpec, spec_from_log
 
     if args.from_log:
-        import dataclasses
-
-        from bbw_mj.runs.spec import spec_from_log
         spec = spec_from_log(args.from_log)
-        changes = {}
         if args.duration is not None:
-            changes["duration"] = args.duration
-        return dataclasses.replace(spec, **changes) if changes else spec
-    testbed = load_testbed(args.testbed)
-    controller_model = testbed
-    sensors = SensorConfig(seed=args.seed)
-    config: dict = {}
-    if args.setting == "realistic":
-        st = presets.realistic(testbed, seed=args.seed)
-        testbed, controller_model, sensors = st.plant, st.controller_model, st.sensors
-    if args.spool_hz is not None:
-        testbed = testbed.replace(**{"valve.spool_dynamics": True,
-                                     "valve.spool_frequency": args.spool_hz})
-    if args.controller == "feedback-linearization" and not args.no_valve_compensation:
-        from controllers.feedback_linearization import valve_compensation_options
-        config = valve_compensation_options(testbed.valve)
+            spec = dataclasses.replace(spec, duration=args.duration)
+        return spec
+    spool = ({"valve.spool_dynamics": True, "valve.spool_frequency": args.spool_hz}
+             if args.spool_hz is not None else None)
+    spec = RunSpec.for_setting(
+        load_testbed(args.testbed), load_feel_profile(args.feel), load_scenario(args.scenario),
+        controller=args.controller, setting=args.setting, seed=args.seed, plant_changes=spool,
+        plant_options=not args.no_valve_compensation,
+        control_period=control_period(args.control_rate), physics_step=args.physics_step,
+        duration=args.duration)
     overrides = {k: v for k, v in (("pot_bits", args.pot_bits),
                                    ("pressure_noise", args.pressure_noise),
                                    ("force_noise", args.force_noise),
                                    ("delay_samples", args.delay)) if v is not None}
     if overrides:
-        import dataclasses
-        sensors = dataclasses.replace(sensors, **overrides)
-    return RunSpec(testbed=testbed, feel=load_feel_profile(args.feel),
-                   scenario=load_scenario(args.scenario), controller=args.controller,
-                   controller_config=config, controller_model=controller_model, sensors=sensors,
-                   control_period=_period(args.control_rate), physics_step=args.physics_step,
-                   duration=args.duration)
+        spec = dataclasses.replace(spec, sensors=dataclasses.replace(spec.sensors, **overrides))
+    return spec
 
 
 def cmd_run(args) -> int:
     from bbw_mj.runs.execute import execute
     spec = _spec_from_args(args)
-    progress = ProgressBar() if sys.stderr.isatty() and not args.quiet else None
+    progress = LoopProgress() if show_progress(args) else None
     out = execute(spec, args.out, progress=progress, plots=not args.no_plots,
                   argv=["bbw-mj", *args.argv])
     m = out.metrics
@@ -97,82 +123,7 @@ def cmd_run(args) -> int:
         ("log", str(out.log), ""),
         ("summary", str(out.summary), ""),
     ] + [(f"plot: {k}", str(v), "") for k, v in out.plots.items()]
-    _print_rows(rows)
+    print_rows(rows)
     return 0
 
 
-def cmd_inspect(args) -> int:
-    from bbw_mj.logs.mcap import read_log
-    log = read_log(args.log, stream=args.stream)
-    print(f"log: {log.path}  status: {log.status}")
-    for group, fields in log.topics.items():      # /sample's groups, /controller
-        t = fields["time"]
-        print(f"  {group:<14} {len(t):>8} samples  t = {t[0]:.4f} … {t[-1]:.4f} s  "
-              f"fields: {', '.join(k for k in fields if k != 'time')}")
-    for name, md in log.metadata.items():
-        print(f"  metadata {name}: " + ", ".join(f"{k}={v}" for k, v in md.items()))
-    print("  attachments: " + ", ".join(f"{k} ({len(v)} B)" for k, v in log.attachments.items()))
-    for e in log.events:
-        if e["kind"] != "start":
-            print(f"  event t={e['time']:.4f} s {e['kind']}: {e['message']}")
-    if args.params:
-        print(log.params_toml)
-    summary = Path(args.log).with_name("summary.json")
-    if summary.exists():
-        import json
-        m = json.loads(summary.read_text()).get("metrics", {})
-        for k, v in m.items():
-            print(f"  metric {k} = {v:.6g}")
-    return 0
-
-
-#: Columns of ``bbw-mj export --csv``: (column, channel, unit).
-EXPORT_COLUMNS = (
-    ("time", "time", "s"), ("pedal_force", "pad_force_measured", "N"),
-    ("driver_force", "driver_force", "N"), ("pedal_angle", "pedal_angle", "rad"),
-    ("pedal_travel", "pedal_travel", "m"), ("pedal_travel_ref", "travel_ref", "m"),
-    ("piston_position", "piston_position", "m"), ("piston_position_ref", "piston_position_ref", "m"),
-    ("piston_velocity", "piston_velocity", "m/s"), ("piston_velocity_ref", "piston_velocity_ref", "m/s"),
-    ("tracking_error", "tracking_error", "m"), ("p1", "p1", "Pa"), ("p2", "p2", "Pa"),
-    ("valve_command", "valve_command", "1"), ("valve_opening", "valve_opening", "1"),
-)
-
-
-def cmd_export(args) -> int:
-    import numpy as np
-
-    from bbw_mj.logs.mcap import read_log
-    ch = read_log(args.log, stream=args.stream).channels()
-    out = Path(args.csv)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    cols = [ch[c] for _, c, _ in EXPORT_COLUMNS]
-    with out.open("w") as fh:
-        fh.write("# bbw-mj export of " + str(args.log) + "; units: "
-                 + ", ".join(f"{n} [{u}]" for n, _, u in EXPORT_COLUMNS) + "\n")
-        fh.write(",".join(n for n, _, _ in EXPORT_COLUMNS) + "\n")
-        np.savetxt(fh, np.column_stack(cols), delimiter=",", fmt="%.17g")
-    print(f"wrote {out} ({len(cols[0])} rows)")
-    return 0
-
-
-def cmd_plot(args) -> int:
-    import tomllib
-
-    from bbw_mj.feel.profile import feel_profile_from_toml_table
-    from bbw_mj.logs.mcap import read_log
-    from bbw_mj.plots.review import review_plots
-    log = read_log(args.log, stream=args.stream)
-    params = tomllib.loads(log.params_toml)
-    profile = feel_profile_from_toml_table(params["feel"])
-    out = Path(args.out) if args.out else Path(args.log).parent
-    written = review_plots(log.channels(), profile, out,
-                           title=f"{params['run']['controller']}")
-    for k, v in written.items():
-        print(f"  {k}: {v}")
-    return 0
-
-
-def cmd_report(args) -> int:
-    from bbw_mj.runs.report import write_report
-    print(f"wrote {write_report(args.log, args.out)}")
-    return 0

@@ -1,10 +1,24 @@
-"""The ``bbw-mj`` command line: the only module that parses arguments, opens files or prints."""
+"""``bbw-mj summary`` and ``bbw-mj model``: a testbed's key figures and its compiled MJCF."""
 
 from __future__ import annotations
 
 from pathlib import Path
 
-from bbw_mj.cli.common import _print_rows
+from bbw_mj.cli.common import add_testbed_arg, print_rows
+
+
+def register(sub) -> None:
+    p = sub.add_parser("summary", help="build a testbed and print its key figures")
+    add_testbed_arg(p)
+    p.set_defaults(func=cmd_summary)
+
+    p = sub.add_parser("model", help="write the compiled MJCF of a testbed (for MuJoCo's viewer)")
+    add_testbed_arg(p)
+    p.add_argument("--out", required=True, metavar="FILE.xml", help="MJCF file to write")
+    p.add_argument("--rig-only", action="store_true",
+                   help="the rig without the viewer scene (light, camera, skybox)")
+    p.set_defaults(func=cmd_model)
+
 
 
 def cmd_summary(args) -> int:
@@ -15,7 +29,7 @@ def cmd_summary(args) -> int:
     testbed = load_testbed(args.testbed)
     model = build_model(testbed)
     print(f"testbed file: {resolve_testbed_path(args.testbed)}")
-    _print_rows(testbed_summary(testbed, model))
+    print_rows(testbed_summary(testbed, model))
     return 0
 
 

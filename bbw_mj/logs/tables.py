@@ -1,31 +1,7 @@
-"""Geometry sweeps: definition (TOML), cases, validation, resumable runner, results table.
+"""Tables as files: exact CSV text of result rows, optional Parquet, the log export CSV.
 
-A sweep varies dotted testbed fields (``geometry.r1``, ``cylinder.bore``, …)
-over bounds, on a grid or a seeded Latin-hypercube sample, and runs every point
-on every scenario.  Each *case* (one point on one scenario) is a pure function
-of its inputs (:func:`evaluate_case`): the same case gives the same record,
-bit for bit, in any process and on any executor.  The runner
-
-1. validates every case first (field ranges, linkage over the travel, feel
-   travel): an impossible geometry becomes an ``invalid`` record with the
-   reason and is never simulated;
-2. sends the valid cases to an executor (:mod:`bbw_mj.executors`) with
-   ``submit``; a divergence or any other failure of a case becomes a
-   ``diverged`` / ``error`` record and never stops the sweep;
-3. writes each finished case atomically as ``cases/<hash>.json`` (write, fsync,
-   rename), keyed by a SHA-256 of the case's complete inputs; a sweep started
-   again skips every case whose record exists;
-4. rebuilds the table from the records in case-id order (never in completion
-   order): ``results.csv`` (and ``results.parquet`` with pyarrow), the ranking
-   of the points, the metric maps and ranking plots, ``sweep.json`` (counts,
-   timing) and ``sweep.toml`` (the definition, self-contained).
-
-Two models evaluate a case: ``closed-loop`` (the MuJoCo simulation with the
-controller, :func:`bbw_mj.sim.simulate`) and ``quasi-static`` (no simulation:
-rigid-body inverse dynamics along the desired trajectory with incompressible
-oil and the steady valve law, :func:`quasi_static_metrics`; milliseconds per
-case, for screening).  The objective used for ranking and optimization is
-:class:`Objective` (docs/geometry.md).
+Floats are written as ``repr`` (they read back bit for bit); :data:`EXPORT_COLUMNS`
+is the documented column set of ``bbw-mj export`` (SI units).
 """
 
 from __future__ import annotations
@@ -34,8 +10,11 @@ import csv
 import io
 from pathlib import Path
 
+import numpy as np
+
 
 def _cell(v) -> str:
+    """One CSV cell: floats exact, None empty."""
     if v is None:
         return ""
     if isinstance(v, float):
@@ -72,3 +51,31 @@ def write_parquet(columns: list[str], rows: list[dict], path: Path) -> Path | No
                                type=pa.float64())
     pq.write_table(pa.table(data), path)
     return path
+
+
+#: Columns of ``bbw-mj export --csv``: (column, channel, unit).
+EXPORT_COLUMNS = (
+    ("time", "time", "s"), ("pedal_force", "pad_force_measured", "N"),
+    ("driver_force", "driver_force", "N"), ("pedal_angle", "pedal_angle", "rad"),
+    ("pedal_travel", "pedal_travel", "m"), ("pedal_travel_ref", "travel_ref", "m"),
+    ("piston_position", "piston_position", "m"), ("piston_position_ref", "piston_position_ref", "m"),
+    ("piston_velocity", "piston_velocity", "m/s"), ("piston_velocity_ref", "piston_velocity_ref", "m/s"),
+    ("tracking_error", "tracking_error", "m"), ("p1", "p1", "Pa"), ("p2", "p2", "Pa"),
+    ("valve_command", "valve_command", "1"), ("valve_opening", "valve_opening", "1"),
+)
+
+
+def write_export_csv(channels, path, *, source: str) -> int:
+    """Write the :data:`EXPORT_COLUMNS` of a log's channels as CSV (SI, full precision).
+
+    A comment line names the source and every column's unit; returns the row count.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    cols = [channels[c] for _, c, _ in EXPORT_COLUMNS]
+    with path.open("w") as fh:
+        fh.write("# bbw-mj export of " + source + "; units: "
+                 + ", ".join(f"{n} [{u}]" for n, _, u in EXPORT_COLUMNS) + "\n")
+        fh.write(",".join(n for n, _, _ in EXPORT_COLUMNS) + "\n")
+        np.savetxt(fh, np.column_stack(cols), delimiter=",", fmt="%.17g")
+    return len(cols[0])

@@ -1,14 +1,10 @@
-"""Frozen SI parameter dataclasses: field declarations, range checks, TOML I/O.
+"""Field declarations of the frozen SI parameter dataclasses, and their range checks.
 
 A parameter dataclass declares each field with :func:`quantity` (a number with a
 unit, a one-line meaning and an allowed range) or :func:`option` (a bool, str or
-int).  :func:`check_fields` (called from ``__post_init__``) enforces the ranges;
-:func:`from_toml_table` builds a dataclass from a parsed TOML table and reports
-missing, unknown and wrongly typed fields by name; :func:`to_toml_table` is its
-exact inverse, used to attach the resolved parameters to every log.
-
-Parameter files are data only: they are parsed with :mod:`tomllib` and nothing
-in them is imported or executed.
+int with its choices).  :func:`check_fields` (called from ``__post_init__``)
+enforces the ranges and names the field; :func:`describe` lists every field for
+the docs.  TOML reading and writing is :mod:`bbw_mj.params.toml`.
 """
 
 from __future__ import annotations
@@ -16,11 +12,9 @@ from __future__ import annotations
 import dataclasses
 import math
 import typing
-from typing import Any, TypeVar
+from typing import Any
 
 from bbw_mj.errors import ParameterError
-
-T = TypeVar("T")
 
 
 _MISSING = dataclasses.MISSING

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from bbw_mj.errors import ParameterError
 from bbw_mj.params.sensors import SensorConfig
 from bbw_mj.params.testbed import Testbed
 
@@ -26,12 +27,27 @@ class Setting:
     sensors: SensorConfig
 
 
-def ideal(testbed: Testbed) -> Setting:
-    return Setting("ideal", testbed, testbed, SensorConfig())
+#: The settings by name (``setting(name, testbed)``).
+SETTINGS = ("ideal", "realistic")
+
+
+def setting(name: str, testbed: Testbed, *, seed: int = 1) -> Setting:
+    """The setting ``name`` of ``testbed``; ``seed`` seeds the sensor noise."""
+    if name == "ideal":
+        return ideal(testbed, seed=seed)
+    if name == "realistic":
+        return realistic(testbed, seed=seed)
+    raise ParameterError("setting", name, "one of " + ", ".join(SETTINGS), "unknown setting")
+
+
+def ideal(testbed: Testbed, *, seed: int = 0) -> Setting:
+    """The controller's model is the plant; ideal sensors (``seed`` is recorded, unused)."""
+    return Setting("ideal", testbed, testbed, SensorConfig(seed=seed))
 
 
 def realistic(testbed: Testbed, *, seed: int = 1, bulk_modulus_error: float = -0.10,
               friction_error: float = 0.10) -> Setting:
+    """Every imperfection of the module docstring at once; ``seed`` seeds the noise."""
     plant = testbed.replace(**{"valve.spool_dynamics": True, "valve.spool_frequency": 150.0,
                                "valve.spool_damping": 0.7})
     model = testbed.replace(**{

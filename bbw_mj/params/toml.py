@@ -1,14 +1,12 @@
-"""Frozen SI parameter dataclasses: field declarations, range checks, TOML I/O.
+"""TOML in and out of the parameter dataclasses, with errors that name file and field.
 
-A parameter dataclass declares each field with :func:`quantity` (a number with a
-unit, a one-line meaning and an allowed range) or :func:`option` (a bool, str or
-int).  :func:`check_fields` (called from ``__post_init__``) enforces the ranges;
-:func:`from_toml_table` builds a dataclass from a parsed TOML table and reports
-missing, unknown and wrongly typed fields by name; :func:`to_toml_table` is its
-exact inverse, used to attach the resolved parameters to every log.
-
-Parameter files are data only: they are parsed with :mod:`tomllib` and nothing
-in them is imported or executed.
+:func:`from_toml_table` builds a dataclass (declared with :mod:`bbw_mj.params.fields`)
+from a parsed TOML table and reports missing, unknown and wrongly typed fields
+by their dotted path; :func:`to_toml_table` is its exact inverse, used to attach
+the resolved parameters to every log.  :func:`tomlable` / :func:`untomlable`
+convert free-form tables (controller options, sweep definitions) to what TOML
+holds and back.  Parameter files are data only: parsed with :mod:`tomllib`,
+nothing in them is imported or executed.
 """
 
 from __future__ import annotations
@@ -17,10 +15,12 @@ import dataclasses
 import tomllib
 import typing
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 from bbw_mj.errors import ParameterError
-from bbw_mj.params.fields import _MISSING, T, allowed_text
+from bbw_mj.params.fields import allowed_text
+
+T = TypeVar("T")
 
 
 def _type_name(tp: Any) -> str:
@@ -87,8 +87,8 @@ def from_toml_table(cls: type[T], table: Any, *, file: str | Path | None = None,
         path = f"{prefix}.{name}" if prefix else name
         tp = hints[name]
         if name not in table:
-            has_default = (f.default is not _MISSING
-                           or f.default_factory is not _MISSING)
+            has_default = (f.default is not dataclasses.MISSING
+                           or f.default_factory is not dataclasses.MISSING)
             if has_default:
                 continue
             raise ParameterError(path, None, allowed_text(f.metadata) if f.metadata
@@ -139,4 +139,23 @@ def to_toml_table(obj: object) -> dict:
             out[f.name] = list(value)
         else:
             out[f.name] = value
+    return out
+
+
+def tomlable(value: Any) -> Any:
+    """``value`` as TOML holds it: tuples become arrays, None entries of tables are dropped."""
+    if isinstance(value, dict):
+        return {k: tomlable(v) for k, v in value.items() if v is not None}
+    if isinstance(value, (list, tuple)):
+        return [tomlable(v) for v in value]
+    return value
+
+
+def untomlable(table: dict) -> dict:
+    """The inverse of :func:`tomlable` for option tables: arrays (of arrays) become tuples."""
+    out = {}
+    for k, v in table.items():
+        if isinstance(v, list):
+            v = tuple(tuple(x) if isinstance(x, list) else x for x in v)
+        out[k] = v
     return out

@@ -36,8 +36,8 @@ def _colors(n):
 
 def plot_pedal_ratio(labels, testbeds, path) -> Path:
     """Pedal ratio r2/|J| against pad travel (mm), one curve per testbed."""
-    from bbw_mj.plots.figure import _plt, _save
-    plt = _plt()
+    from bbw_mj.plots.figure import pyplot, save_figure
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(7, 4.2), dpi=120)
     for lab, tb, c in zip(labels, testbeds, _colors(len(labels))):
         kin = LeverKinematics.from_testbed(tb)
@@ -48,13 +48,13 @@ def plot_pedal_ratio(labels, testbeds, path) -> Path:
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     ax.set_title("Pedal ratio over the travel", fontsize=10)
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def plot_tracking(runs: list, path, scenario: str) -> Path:
     """Tracking error s_kd − s_k (upper) and valve command (lower), overlaid."""
-    from bbw_mj.plots.figure import _plt, _save
-    plt = _plt()
+    from bbw_mj.plots.figure import pyplot, save_figure
+    plt = pyplot()
     fig, (a1, a2) = plt.subplots(2, 1, figsize=(7, 5.2), dpi=120, sharex=True)
     for r, c in zip(runs, _colors(len(runs))):
         if r.status != "ok":
@@ -70,13 +70,13 @@ def plot_tracking(runs: list, path, scenario: str) -> Path:
     a2.set_xlabel("time [s]")
     a2.grid(alpha=0.3)
     a1.set_title(f"Tracking error and valve — {scenario}", fontsize=10)
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def plot_pressures(runs: list, path, scenario: str) -> Path:
     """Chamber pressures p1 (solid) and p2 (dashed), overlaid."""
-    from bbw_mj.plots.figure import _plt, _save
-    plt = _plt()
+    from bbw_mj.plots.figure import pyplot, save_figure
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(7, 4.2), dpi=120)
     for r, c in zip(runs, _colors(len(runs))):
         if r.status != "ok":
@@ -90,7 +90,7 @@ def plot_pressures(runs: list, path, scenario: str) -> Path:
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7, ncol=2)
     ax.set_title(f"Chamber pressures — {scenario}", fontsize=10)
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def linkage_outline(testbed: Testbed, phi: float) -> dict[str, np.ndarray]:
@@ -131,8 +131,8 @@ def plot_linkages(labels, testbeds, path) -> Path:
 
     All panels share one scale (mm, equal aspect): sizes compare directly.
     """
-    from bbw_mj.plots.figure import _plt, _save
-    plt = _plt()
+    from bbw_mj.plots.figure import pyplot, save_figure
+    plt = pyplot()
     n = len(testbeds)
     ncol = min(n, 3)
     nrow = math.ceil(n / ncol)
@@ -182,4 +182,4 @@ def plot_linkages(labels, testbeds, path) -> Path:
     for ax in list(axes.flat)[n:]:
         ax.axis("off")
     fig.suptitle("Linkages to scale: at rest (solid) and at full travel (faded)", fontsize=10)
-    return _save(fig, path)
+    return save_figure(fig, path)

@@ -9,6 +9,7 @@ import numpy as np
 
 from bbw_mj.feel.profile import FeelProfile
 from bbw_mj.feel.solver import static_curves
+from bbw_mj.plots.figure import pyplot, save_figure
 
 __all__ = ["plot_feel_curves"]
 
@@ -21,13 +22,10 @@ def plot_feel_curves(profile: FeelProfile | list[FeelProfile], path: str | Path,
     The stick (hysteresis) band between them is shaded; travel in mm, force in N.
     ``profile`` may be a list to compare several.  ``measured``: optional
     (travel_m, force_N) arrays, or an object with ``travel_m`` and ``force_N``
-    attributes (e.g. :class:`bbw_mj.feel_fit.MeasuredFeel`), drawn as points.
+    attributes (e.g. :class:`bbw_mj.feel.fit.MeasuredFeel`), drawn as points.
     Returns the path written.
     """
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = pyplot()
     profiles = profile if isinstance(profile, (list, tuple)) else [profile]
     fig, ax = plt.subplots(figsize=(7.0, 4.6), dpi=120)
     if measured is not None:
@@ -67,8 +65,4 @@ def plot_feel_curves(profile: FeelProfile | list[FeelProfile], path: str | Path,
                f"Static force–travel curves (eq. 1, ṡ → 0±): {profiles[0].name}")
     ax.set_title(title or default)
     ax.legend(loc="upper left", fontsize=8, framealpha=0.9)
-    fig.tight_layout()
-    path = Path(path)
-    fig.savefig(path)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)

@@ -1,29 +1,26 @@
-"""Review plots of a run, from its channels alone (a SimResult or a log read back).
-
-The paper's Fig. 5 (force–travel loop, rendered against designed), Fig. 8
-(desired and actual piston position, and the error), Fig. 9 (desired and actual
-piston velocity), and the chamber pressures with the valve command.  Headless
-(Agg backend); axes in mm, mm/s, N, bar.
-"""
+"""The figure helpers every plot uses: headless pyplot, titles, saving (and closing)."""
 
 from __future__ import annotations
 
 from pathlib import Path
 
 
-def _plt():
+def pyplot():
+    """matplotlib.pyplot on the Agg backend (headless; imported on first use)."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     return plt
 
 
-def _title(ax, title):
+def set_title(ax, title):
+    """A small title, or none for an empty one."""
     if title:
         ax.set_title(title, fontsize=10)
 
 
-def _save(fig, path) -> Path:
+def save_figure(fig, path) -> Path:
+    """Lay out, write ``path`` (folders created) and close ``fig``; returns the path."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.tight_layout()

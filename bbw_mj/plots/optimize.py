@@ -28,9 +28,9 @@ import numpy as np
 def plot_convergence(definition, result,
                      path: Path) -> Path:
     """Best J so far per evaluation (left); the candidates over the first two fields (right)."""
-    from bbw_mj.plots.figure import _plt, _save
+    from bbw_mj.plots.figure import pyplot, save_figure
     from bbw_mj.plots.units import display_label, display_scale
-    plt = _plt()
+    plt = pyplot()
     fig, (a1, a2) = plt.subplots(1, 2, figsize=(11, 4.2), dpi=110)
     pen = definition.objective.penalty
     js = np.array([h["objective"] for h in result.history], dtype=float)
@@ -70,4 +70,4 @@ def plot_convergence(definition, result,
     a2.grid(alpha=0.3)
     fig.suptitle(f"Optimization '{definition.name}': J = {result.objective:.6g} after "
                  f"{len(js)} candidates", fontsize=10)
-    return _save(fig, path)
+    return save_figure(fig, path)

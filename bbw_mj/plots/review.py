@@ -13,13 +13,13 @@ from typing import Mapping
 
 import numpy as np
 
-from bbw_mj.plots.figure import _plt, _save, _title
+from bbw_mj.plots.figure import pyplot, save_figure, set_title
 
 
 def plot_force_travel(ch: Mapping[str, np.ndarray], profile, path, title: str = "") -> Path:
     """Fig. 5: the rendered loop (measured pad force vs true travel) over the designed curves."""
     from bbw_mj.feel.solver import static_curves
-    plt = _plt()
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(7, 4.6), dpi=120)
     s = np.linspace(0.0, profile.s_max, 400)
     ga, gr = static_curves(profile, s)
@@ -34,13 +34,13 @@ def plot_force_travel(ch: Mapping[str, np.ndarray], profile, path, title: str = 
     ax.set_ylabel("pad force F_p [N]")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8, loc="upper left")
-    _title(ax, title or f"Force–travel loop ({profile.name})")
-    return _save(fig, path)
+    set_title(ax, title or f"Force–travel loop ({profile.name})")
+    return save_figure(fig, path)
 
 
 def plot_position(ch: Mapping[str, np.ndarray], path, title: str = "") -> Path:
     """Fig. 8: desired and actual piston position (upper), tracking error (lower)."""
-    plt = _plt()
+    plt = pyplot()
     fig, (a1, a2) = plt.subplots(2, 1, figsize=(7, 5.2), dpi=120, sharex=True)
     t = ch["time"]
     a1.plot(t, ch["piston_position_ref"] * 1e3, color="tab:blue", lw=1.4, label="desired s_kd")
@@ -52,13 +52,13 @@ def plot_position(ch: Mapping[str, np.ndarray], path, title: str = "") -> Path:
     a2.set_ylabel("error s_kd − s_k [mm]")
     a2.set_xlabel("time [s]")
     a2.grid(alpha=0.3)
-    _title(a1, title or "Piston position (Fig. 8)")
-    return _save(fig, path)
+    set_title(a1, title or "Piston position (Fig. 8)")
+    return save_figure(fig, path)
 
 
 def plot_velocity(ch: Mapping[str, np.ndarray], path, title: str = "") -> Path:
     """Fig. 9: desired and actual piston velocity."""
-    plt = _plt()
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(7, 3.8), dpi=120)
     t = ch["time"]
     ax.plot(t, ch["piston_velocity_ref"] * 1e3, color="tab:blue", lw=1.4, label="desired ṡ_kd")
@@ -67,13 +67,13 @@ def plot_velocity(ch: Mapping[str, np.ndarray], path, title: str = "") -> Path:
     ax.set_ylabel("piston velocity [mm/s]")
     ax.legend(fontsize=8)
     ax.grid(alpha=0.3)
-    _title(ax, title or "Piston velocity (Fig. 9)")
-    return _save(fig, path)
+    set_title(ax, title or "Piston velocity (Fig. 9)")
+    return save_figure(fig, path)
 
 
 def plot_pressures(ch: Mapping[str, np.ndarray], path, title: str = "") -> Path:
     """Chamber pressures p1, p2 (upper) and the valve command / opening (lower)."""
-    plt = _plt()
+    plt = pyplot()
     fig, (a1, a2) = plt.subplots(2, 1, figsize=(7, 5.2), dpi=120, sharex=True)
     t = ch["time"]
     a1.plot(t, ch["p1"] / 1e5, color="tab:red", lw=1.0, label="p1 (cap side)")
@@ -88,8 +88,8 @@ def plot_pressures(ch: Mapping[str, np.ndarray], path, title: str = "") -> Path:
     a2.set_xlabel("time [s]")
     a2.legend(fontsize=8)
     a2.grid(alpha=0.3)
-    _title(a1, title or "Chamber pressures and valve")
-    return _save(fig, path)
+    set_title(a1, title or "Chamber pressures and valve")
+    return save_figure(fig, path)
 
 
 def review_plots(ch: Mapping[str, np.ndarray], profile, folder, prefix: str = "",

@@ -51,12 +51,12 @@ def plot_maps(definition, points: list[dict], path: Path,
     A full grid of the two fields is drawn as cells, any other sample as
     coloured markers; points where every case failed are black crosses.
     """
-    from bbw_mj.plots.figure import _plt, _save
+    from bbw_mj.plots.figure import pyplot, save_figure
     fields = tuple(fields or definition.map_fields or [f.path for f in definition.fields][:2])
     metrics = list(metrics or definition.map_metrics or _default_map_metrics(definition))
     if not fields:
         return None
-    plt = _plt()
+    plt = pyplot()
     ncol = min(2, len(metrics))
     nrow = math.ceil(len(metrics) / ncol)
     fig, axes = plt.subplots(nrow, ncol, figsize=(6.0 * ncol, 4.4 * nrow), dpi=110,
@@ -114,7 +114,7 @@ def plot_maps(definition, points: list[dict], path: Path,
     for ax in list(axes.flat)[len(metrics):]:
         ax.axis("off")
     fig.suptitle(f"Sweep '{definition.name}': metric maps ({definition.model})", fontsize=10)
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def _edges(c: np.ndarray) -> np.ndarray:
@@ -126,8 +126,8 @@ def _edges(c: np.ndarray) -> np.ndarray:
 def plot_ranking(definition, ranked: list[dict], path: Path,
                  top: int = 20) -> Path:
     """Horizontal bars of the best points' J (their field values as labels)."""
-    from bbw_mj.plots.figure import _plt, _save
-    plt = _plt()
+    from bbw_mj.plots.figure import pyplot, save_figure
+    plt = pyplot()
     ok = [p for p in ranked if p["status"] == "ok"][:top]
     n_failed = sum(1 for p in ranked if p["status"] != "ok")
     fig, ax = plt.subplots(figsize=(8.5, 0.8 + 0.32 * max(len(ok), 1)), dpi=110)
@@ -146,7 +146,7 @@ def plot_ranking(definition, ranked: list[dict], path: Path,
     ax.set_title(f"Sweep '{definition.name}': best {len(ok)} of {len(ranked)} points"
                  f" ({n_failed} invalid / failed)", fontsize=9)
     ax.grid(alpha=0.25, axis="x")
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def sweep_plots(definition, points: list[dict], ranked: list[dict],

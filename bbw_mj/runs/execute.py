@@ -1,10 +1,8 @@
-"""One headless run: a complete, serializable specification and its execution.
+"""One headless run into a folder: the MCAP log, ``summary.json`` and the review plots.
 
-A :class:`RunSpec` holds every input of a run (plant testbed, the controller's
-own model, feel profile, scenario, controller name and configuration, sensors,
-timing).  It serializes to the ``params.toml`` attached to each log and back,
-so ``bbw-mj run --from LOG`` repeats a run bit for bit.  :func:`execute`
-writes the MCAP log, ``summary.json`` and the review plots into a folder.
+:func:`execute` runs a :class:`~bbw_mj.runs.spec.RunSpec` with the MCAP writer
+as a sink of the loop (model, parameters and scenario attached), then writes
+the summary and the plots.
 """
 
 from __future__ import annotations
@@ -46,7 +44,6 @@ def execute(spec: RunSpec, out: str | Path, *, progress=None, plots: bool = True
     from bbw_mj.logs.mcap import McapSink, provenance
     from bbw_mj.loop.channels import CHANNELS
     from bbw_mj.loop.metrics import compute_metrics
-    from bbw_mj.loop.simulate import simulate
     from bbw_mj.rig.spec import model_xml
 
     out = Path(out)
@@ -65,11 +62,7 @@ def execute(spec: RunSpec, out: str | Path, *, progress=None, plots: bool = True
     status, message, metrics = "ok", "", {}
     result = None
     try:
-        result = simulate(spec.testbed, spec.feel, spec.scenario, spec.build_controller(),
-                          control_period=spec.control_period, physics_step=spec.physics_step,
-                          sensors=spec.sensors, duration=spec.duration,
-                          controller_testbed=spec.controller_model, sinks=sinks,
-                          record=plots)
+        result = spec.simulate(sinks=sinks, record=plots)
         metrics = compute_metrics(result, spec.feel)
     except SimulationDiverged as err:
         status, message = "diverged", str(err)

@@ -1,10 +1,12 @@
-"""One headless run: a complete, serializable specification and its execution.
+"""The run specification: every input of one run, built for a setting, simulated, serialized.
 
-A :class:`RunSpec` holds every input of a run (plant testbed, the controller's
-own model, feel profile, scenario, controller name and configuration, sensors,
-timing).  It serializes to the ``params.toml`` attached to each log and back,
-so ``bbw-mj run --from LOG`` repeats a run bit for bit.  :func:`execute`
-writes the MCAP log, ``summary.json`` and the review plots into a folder.
+A :class:`RunSpec` holds the plant testbed, the controller's own model, feel
+profile, scenario, controller name and options, sensors and timing.
+:meth:`RunSpec.for_setting` is the one constructor of a closed-loop case as
+``bbw-mj run``, sweeps, comparisons and the paper's experiment build it;
+:meth:`RunSpec.simulate` is the one place a spec becomes a loop run.  It
+serializes to the ``params.toml`` attached to each log and back
+(:func:`spec_from_log`), so ``bbw-mj run --from LOG`` repeats a run bit for bit.
 """
 
 from __future__ import annotations
@@ -22,7 +24,9 @@ from bbw_mj.feel.profile import (
 from bbw_mj.params.scenarios import Scenario, scenario_from_table
 from bbw_mj.params.sensors import SensorConfig
 from bbw_mj.params.testbed import Testbed, testbed_from_table
-from bbw_mj.params.toml import from_toml_table, to_toml_table
+from bbw_mj.loop.timing import LoopTiming
+from bbw_mj.params import presets
+from bbw_mj.params.toml import from_toml_table, to_toml_table, tomlable, untomlable
 
 
 @dataclass(frozen=True)
@@ -46,16 +50,47 @@ class RunSpec:
         if not (isinstance(self.control_period, (int, float)) and math.isfinite(self.control_period)
                 and 0 < self.control_period <= 0.1):
             bad("control_period", self.control_period, "0 < period <= 0.1 s (control rate >= 10 Hz)")
-        if self.physics_step is not None and not (math.isfinite(self.physics_step)
-                                                  and 0 < self.physics_step <= self.control_period):
-            bad("physics_step", self.physics_step, f"0 < step <= control period {self.control_period:g} s")
+        if self.physics_step is not None:
+            LoopTiming(self.physics_step, self.control_period)   # a whole multiple, checked
         if self.duration is not None and not (math.isfinite(self.duration) and 0 <= self.duration <= 3600):
             bad("duration", self.duration, "0 <= duration <= 3600 s")
 
+    @classmethod
+    def for_setting(cls, testbed: Testbed, feel: FeelProfile, scenario: Scenario, *,
+                    controller: str = "feedback-linearization", setting: str = "ideal",
+                    seed: int = 1, plant_changes: dict | None = None,
+                    plant_options: bool = True, **timing) -> "RunSpec":
+        """The closed-loop case of ``testbed`` in ``setting`` (:mod:`bbw_mj.params.presets`).
+
+        ``plant_changes`` (dotted testbed fields) change the plant after the
+        setting, not the controller's model (e.g. a spool the controller does
+        not know of).  With ``plant_options`` the controller gets the options
+        its registry entry gives for the plant (e.g. feedback linearization
+        compensates a known spool lag).  ``timing``: control_period,
+        physics_step, duration (s).
+        """
+        from controllers import controller_entry
+        entry = controller_entry(controller)
+        st = presets.setting(setting, testbed, seed=seed)
+        plant = st.plant.replace(**plant_changes) if plant_changes else st.plant
+        config = entry.plant_options(plant) if plant_options else {}
+        return cls(testbed=plant, feel=feel, scenario=scenario, controller=controller,
+                   controller_config=config, controller_model=st.controller_model,
+                   sensors=st.sensors, **timing)
+
     def build_controller(self):
+        """The controller, built for its own model and the control period."""
         from controllers import make_controller
         return make_controller(self.controller, self.controller_model or self.testbed,
                                self.control_period, **self.controller_config)
+
+    def simulate(self, *, sinks=(), record: bool = True):
+        """Run the case in the loop (:func:`bbw_mj.loop.simulate.simulate`); a SimResult."""
+        from bbw_mj.loop.simulate import simulate
+        return simulate(self.testbed, self.feel, self.scenario, self.build_controller(),
+                        control_period=self.control_period, physics_step=self.physics_step,
+                        sensors=self.sensors, duration=self.duration,
+                        controller_testbed=self.controller_model, sinks=sinks, record=record)
 
     # -- params.toml ------------------------------------------------------------
     def to_tables(self) -> tuple[dict, dict]:
@@ -70,7 +105,7 @@ class RunSpec:
                "duration": self.duration if self.duration is not None else self.scenario.duration}
         params = {"run": run, "testbed": to_toml_table(self.testbed),
                   "controller_model": to_toml_table(self.controller_model or self.testbed),
-                  "controller_config": _tomlable(resolved),
+                  "controller_config": tomlable(resolved),
                   "feel": feel_profile_to_toml_table(self.feel),
                   "sensors": to_toml_table(self.sensors)}
         return params, self.scenario.to_table()
@@ -84,7 +119,7 @@ class RunSpec:
                 feel=feel_profile_from_toml_table(params["feel"], file=where),
                 scenario=scenario_from_table(scenario, where),
                 controller=str(run["controller"]),
-                controller_config=_untoml(params.get("controller_config", {})),
+                controller_config=untomlable(params.get("controller_config", {})),
                 controller_model=testbed_from_table(params["controller_model"], where),
                 sensors=from_toml_table(SensorConfig, params.get("sensors", {}), file=where),
                 control_period=float(run["control_period"]),
@@ -93,24 +128,6 @@ class RunSpec:
         except KeyError as err:
             raise ParameterError(str(err.args[0]), None, "present in the log's params.toml",
                                  "missing table or key", where) from None
-
-
-def _tomlable(table: dict) -> dict:
-    out = {}
-    for k, v in table.items():
-        if isinstance(v, tuple):
-            v = [list(x) if isinstance(x, tuple) else x for x in v]
-        out[k] = v
-    return out
-
-
-def _untoml(table: dict) -> dict:
-    out = {}
-    for k, v in table.items():
-        if isinstance(v, list):
-            v = tuple(tuple(x) if isinstance(x, list) else x for x in v)
-        out[k] = v
-    return out
 
 
 def spec_from_log(path) -> RunSpec:
@@ -125,26 +142,3 @@ def spec_from_log(path) -> RunSpec:
     except KeyError as err:
         raise LogError(f"{path}: no {err.args[0]} attachment (not a bbw-mj run log)") from None
     return RunSpec.from_tables(params, scenario, f"{path}:params.toml")
-
-
-def run_spec_for(testbed: Testbed, feel: FeelProfile, scenario: Scenario, *,
-                 controller: str = "feedback-linearization", setting: str = "ideal",
-                 control_period: float = 1e-4, physics_step: float | None = None,
-                 duration: float | None = None, seed: int = 1):
-    """The :class:`~bbw_mj.run.RunSpec` of a closed-loop case, as ``bbw-mj run`` builds it
-    (the realistic setting of :mod:`bbw_mj.presets`; a known spool lag compensated)."""
-    from bbw_mj.params import presets
-    from bbw_mj.params.sensors import SensorConfig
-    from bbw_mj.runs.spec import RunSpec
-    plant, model, sensors = testbed, testbed, SensorConfig(seed=seed)
-    if setting == "realistic":
-        st = presets.realistic(testbed, seed=seed)
-        plant, model, sensors = st.plant, st.controller_model, st.sensors
-    config: dict = {}
-    if controller == "feedback-linearization":
-        from controllers.feedback_linearization import valve_compensation_options
-        config = valve_compensation_options(plant.valve)
-    return RunSpec(testbed=plant, feel=feel, scenario=scenario, controller=controller,
-                   controller_config=config, controller_model=model, sensors=sensors,
-                   control_period=control_period, physics_step=physics_step,
-                   duration=duration)

@@ -99,17 +99,13 @@ class CompareRun:
 
 def run_compare_task(task: CompareTask) -> CompareRun:
     """Simulate one testbed on one scenario; a failure is returned, never raised."""
-    from bbw_mj.loop.simulate import simulate
-    from bbw_mj.runs.spec import run_spec_for
+    from bbw_mj.runs.spec import RunSpec
     try:
-        spec = run_spec_for(task.testbed, task.feel, task.scenario, controller=task.controller,
-                            setting=task.setting, control_period=task.control_period,
-                            physics_step=task.physics_step, duration=task.duration,
-                            seed=task.seed)
-        result = simulate(spec.testbed, spec.feel, spec.scenario, spec.build_controller(),
-                          control_period=spec.control_period, physics_step=spec.physics_step,
-                          sensors=spec.sensors, duration=spec.duration,
-                          controller_testbed=spec.controller_model, record=True)
+        spec = RunSpec.for_setting(task.testbed, task.feel, task.scenario,
+                                   controller=task.controller, setting=task.setting,
+                                   seed=task.seed, control_period=task.control_period,
+                                   physics_step=task.physics_step, duration=task.duration)
+        result = spec.simulate(record=True)
     except SimulationDiverged as err:
         return CompareRun(task.label, task.scenario.name, "diverged", str(err))
     except ParameterError as err:

@@ -28,11 +28,12 @@ from pathlib import Path
 
 import numpy as np
 
-from bbw_mj.logs.atomic import _write_atomic
+from bbw_mj.logs.atomic import write_atomic
 from bbw_mj.logs.tables import rows_to_csv
 from bbw_mj.params.testbed import Testbed, load_testbed
 from bbw_mj.params.toml import to_toml_table
 from bbw_mj.plots.optimize import plot_convergence
+from bbw_mj.progress import ProgressBar
 from bbw_mj.studies.sweep.cases import evaluate_case
 from bbw_mj.studies.sweep.definition import (
     CaseTask,
@@ -41,7 +42,7 @@ from bbw_mj.studies.sweep.definition import (
     rng_keyword,
 )
 from bbw_mj.studies.sweep.records import read_record, write_record
-from bbw_mj.studies.sweep.runner import _tomlable
+from bbw_mj.params.toml import tomlable
 from bbw_mj.studies.sweep.tables import supply_pressure
 
 
@@ -193,19 +194,15 @@ def optimize(definition: SweepDefinition, executor, out: str | Path | None = Non
     if folder is not None:
         folder.mkdir(parents=True, exist_ok=True)
         import tomli_w
-        _write_atomic(folder / "optimize.toml", "# Optimization problem as run (SI units).\n"
-                      + tomli_w.dumps(_tomlable(definition.to_table())))
+        write_atomic(folder / "optimize.toml", "# Optimization problem as run (SI units).\n"
+                      + tomli_w.dumps(tomlable(definition.to_table())))
     objective = PointObjective(definition)
-    bar = None
-    if progress:
-        from tqdm import tqdm
-        bar = tqdm(total=maxiter + 1, unit="gen", desc=f"optimize {definition.name}")
+    bar = ProgressBar(maxiter + 1, unit="gen", desc=f"optimize {definition.name}",
+                      enabled=progress)
 
     def report(m: ExecutorMap):
-        if bar is not None:
-            best = min((h["objective"] for h in m.history), default=math.nan)
-            bar.update(1)
-            bar.set_postfix_str(f"best J {best:.6g}, {m.evaluated} run, {m.reused} reused")
+        best = min((h["objective"] for h in m.history), default=math.nan)
+        bar.advance(1, f"best J {best:.6g}, {m.evaluated} run, {m.reused} reused")
 
     mapper = ExecutorMap(objective, executor, folder, report)
     try:
@@ -217,8 +214,7 @@ def optimize(definition: SweepDefinition, executor, out: str | Path | None = Non
                                                    definition.sample_seed if seed is None
                                                    else seed))
     finally:
-        if bar is not None:
-            bar.close()
+        bar.close()
     values = objective.values(res.x)
     tasks = definition.point_tasks(values)
     records = [(folder is not None and read_record(folder, t.case_hash)) or evaluate_case(t)
@@ -248,7 +244,7 @@ def write_best_testbed(testbed: Testbed, path: Path, header: str = "") -> Path:
     import tomli_w
     text = "".join(f"# {line}\n" for line in header.splitlines())
     text += tomli_w.dumps(to_toml_table(testbed))
-    _write_atomic(Path(path), text)
+    write_atomic(Path(path), text)
     back = load_testbed(path)
     if back != testbed:
         raise SweepError(f"{path}: the written testbed does not read back identically")
@@ -284,9 +280,9 @@ def write_outputs(definition: SweepDefinition, result: OptimizationResult, folde
                "executor": getattr(executor, "description", type(executor).__name__),
                "bounds": {f.path: [f.low, f.high, f.scale] for f in definition.fields}}
     files["summary"] = folder / "optimize.json"
-    _write_atomic(files["summary"], json.dumps(summary, indent=1, default=str))
+    write_atomic(files["summary"], json.dumps(summary, indent=1, default=str))
     cols = ["evaluation", "batch", *[f.path for f in definition.fields], "objective", "status"]
     files["history"] = folder / "history.csv"
-    _write_atomic(files["history"], rows_to_csv(cols, result.history))
+    write_atomic(files["history"], rows_to_csv(cols, result.history))
     files["convergence"] = plot_convergence(definition, result, folder / "convergence.png")
     return files

@@ -40,7 +40,7 @@ from bbw_mj.feel.profile import FeelProfile, feel_profile_from_toml_table
 from bbw_mj.params.scenarios import scenario_from_table
 from bbw_mj.params.testbed import Testbed, testbed_from_table
 from bbw_mj.physics.kinematics import linkage_figures
-from bbw_mj.runs.spec import run_spec_for
+from bbw_mj.runs.spec import RunSpec
 from bbw_mj.studies.sweep.definition import CaseTask
 from bbw_mj.studies.sweep.quasi_static import quasi_static_metrics
 
@@ -102,10 +102,10 @@ def evaluate_case(task: CaseTask) -> dict:
             metrics = quasi_static_metrics(testbed, feel, scenario, duration=task.duration_s,
                                            control_period=task.control_period)
         else:
-            spec = run_spec_for(testbed, feel, scenario, controller=task.controller,
-                                setting=task.setting, control_period=task.control_period,
-                                physics_step=task.physics_step, duration=task.duration,
-                                seed=task.seed)
+            spec = RunSpec.for_setting(testbed, feel, scenario, controller=task.controller,
+                                       setting=task.setting, seed=task.seed,
+                                       control_period=task.control_period,
+                                       physics_step=task.physics_step, duration=task.duration)
             if task.log_dir is not None:
                 from bbw_mj.runs.execute import execute
                 # The log names the case, not the worker's command line: a case's
@@ -114,13 +114,7 @@ def evaluate_case(task: CaseTask) -> dict:
                               argv=["bbw-mj", "sweep", "case", task.case_hash])
                 metrics, log = out.metrics, str(out.log)
             else:
-                from bbw_mj.loop.simulate import simulate
-                result = simulate(spec.testbed, spec.feel, spec.scenario,
-                                  spec.build_controller(), control_period=spec.control_period,
-                                  physics_step=spec.physics_step, sensors=spec.sensors,
-                                  duration=spec.duration, controller_testbed=spec.controller_model,
-                                  record=False)
-                metrics = result.metrics
+                metrics = spec.simulate(record=False).metrics
         status, reason = "ok", ""
     except SimulationDiverged as err:
         status, reason, metrics = "diverged", str(err), {}

@@ -33,7 +33,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from bbw_mj.logs.atomic import _write_atomic
+from bbw_mj.logs.atomic import write_atomic
 from bbw_mj.studies.sweep.definition import STATUSES
 
 
@@ -57,5 +57,5 @@ def read_record(folder: Path, case_hash: str) -> dict | None:
 def write_record(folder: Path, rec: dict) -> Path:
     p = record_path(folder, rec["hash"])
     p.parent.mkdir(parents=True, exist_ok=True)
-    _write_atomic(p, json.dumps(rec, indent=1, sort_keys=True))
+    write_atomic(p, json.dumps(rec, indent=1, sort_keys=True))
     return p

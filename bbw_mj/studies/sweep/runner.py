@@ -36,9 +36,11 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from bbw_mj.logs.atomic import _write_atomic
+from bbw_mj.logs.atomic import write_atomic
 from bbw_mj.logs.tables import rows_to_csv, write_parquet
 from bbw_mj.plots.sweep import sweep_plots
+from bbw_mj.params.toml import tomlable
+from bbw_mj.progress import ProgressBar
 from bbw_mj.studies.sweep.cases import check_case, evaluate_case
 from bbw_mj.studies.sweep.definition import (
     STATUSES,
@@ -74,36 +76,30 @@ class SweepResult:
         return min(ok, key=lambda p: (p["objective"], p["point_id"])) if ok else None
 
 
-class _Progress:
-    """tqdm bar of cases: done, failed and the rate (cases/min)."""
+class _CaseProgress:
+    """Cases done, failed and the rate (cases/min) on a :class:`~bbw_mj.progress.ProgressBar`."""
 
     def __init__(self, total: int, initial: int, failed: int, enabled: bool, desc: str):
-        self.bar = None
         self.failed = failed
         self.t0 = time.perf_counter()
         self.new = 0
-        if enabled:
-            from tqdm import tqdm
-            self.bar = tqdm(total=total, initial=initial, unit="case", desc=desc,
-                            bar_format="{l_bar}{bar}| {n_fmt}/{total_fmt} [{elapsed}<{remaining}"
-                                       "{postfix}]")
-            self._postfix()
+        self.bar = ProgressBar(total, initial=initial, unit="case", desc=desc, enabled=enabled,
+                               bar_format="{l_bar}{bar}| {n_fmt}/{total_fmt} [{elapsed}<"
+                                          "{remaining}{postfix}]")
+        self.bar.advance(0, self._status())
 
-    def _postfix(self):
+    def _status(self) -> str:
         dt = time.perf_counter() - self.t0
         rate = 60.0 * self.new / dt if dt > 0 and self.new else 0.0
-        self.bar.set_postfix_str(f"failed {self.failed}, {rate:.1f} cases/min", refresh=True)
+        return f"failed {self.failed}, {rate:.1f} cases/min"
 
     def update(self, failed: bool):
         self.new += 1
         self.failed += bool(failed)
-        if self.bar is not None:
-            self.bar.update(1)
-            self._postfix()
+        self.bar.advance(1, self._status())
 
     def close(self):
-        if self.bar is not None:
-            self.bar.close()
+        self.bar.close()
 
 
 def run_cases(tasks: list[CaseTask], folder: Path, executor, *, progress: bool = False,
@@ -135,7 +131,7 @@ def run_cases(tasks: list[CaseTask], folder: Path, executor, *, progress: bool =
         else:
             pending.append(i)
     failed0 = sum(1 for r in records if r is not None and r["status"] != "ok")
-    bar = _Progress(len(first), len(first) - len(pending), failed0, progress, desc)
+    bar = _CaseProgress(len(first), len(first) - len(pending), failed0, progress, desc)
     evaluated = 0
     futures = {}
     try:
@@ -193,9 +189,9 @@ def run_sweep(definition: SweepDefinition, out: str | Path, executor=None, *,
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     import tomli_w
-    _write_atomic(out / "sweep.toml", "# Sweep definition as run (self-contained; SI units)."
+    write_atomic(out / "sweep.toml", "# Sweep definition as run (self-contained; SI units)."
                   "\n# Run again: bbw-mj sweep sweep.toml --out .\n"
-                  + tomli_w.dumps(_tomlable(definition.to_table())))
+                  + tomli_w.dumps(tomlable(definition.to_table())))
     cases = definition.cases()
     log_root = out / "logs"
     tasks = [definition.task(c) for c in cases]
@@ -216,7 +212,7 @@ def run_sweep(definition: SweepDefinition, out: str | Path, executor=None, *,
     columns, rows = table_rows(definition, cases, tasks, records, out)
     files = {"definition": out / "sweep.toml"}
     files["csv"] = out / "results.csv"
-    _write_atomic(files["csv"], rows_to_csv(columns, rows))
+    write_atomic(files["csv"], rows_to_csv(columns, rows))
     pq = write_parquet(columns, rows, out / "results.parquet")
     if pq is not None:
         files["parquet"] = pq
@@ -225,7 +221,7 @@ def run_sweep(definition: SweepDefinition, out: str | Path, executor=None, *,
     rank_cols = ["rank", "point_id", *[f.path for f in definition.fields], "status",
                  "objective", "reason"]
     files["ranking"] = out / "ranking.csv"
-    _write_atomic(files["ranking"], rows_to_csv(rank_cols, ranked))
+    write_atomic(files["ranking"], rows_to_csv(rank_cols, ranked))
     counts = {s: sum(1 for r in rows if r["status"] == s) for s in STATUSES}
     wall = time.perf_counter() - t0
     if plots:
@@ -237,14 +233,7 @@ def run_sweep(definition: SweepDefinition, out: str | Path, executor=None, *,
                "best": ranked[0] if ranked and ranked[0]["status"] == "ok" else None,
                "files": {k: str(v) for k, v in files.items()}}
     files["summary"] = out / "sweep.json"
-    _write_atomic(files["summary"], json.dumps(summary, indent=1, default=str))
+    write_atomic(files["summary"], json.dumps(summary, indent=1, default=str))
     return SweepResult(out, columns, rows, points, counts, evaluated, reused, wall, files)
 
 
-def _tomlable(x):
-    """Drop None values (TOML has no null)."""
-    if isinstance(x, dict):
-        return {k: _tomlable(v) for k, v in x.items() if v is not None}
-    if isinstance(x, (list, tuple)):
-        return [_tomlable(v) for v in x]
-    return x

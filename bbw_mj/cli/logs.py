@@ -1,0 +1,88 @@
+"""``bbw-mj inspect``, ``export``, ``plot`` and ``report``: what a log holds, as text, CSV,
+plots or one HTML page."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+
+def register(sub) -> None:
+    p = sub.add_parser("inspect", help="print a log's channels, counts, time range, parameters")
+    p.add_argument("log", metavar="LOG")
+    p.add_argument("--params", action="store_true", help="also print params.toml")
+    p.add_argument("--stream", action="store_true", help="read a truncated (killed) log")
+    p.set_defaults(func=cmd_inspect)
+
+    p = sub.add_parser("export", help="write a log as one CSV at the control rate (SI units)")
+    p.add_argument("log", metavar="LOG")
+    p.add_argument("--csv", required=True, metavar="FILE")
+    p.add_argument("--stream", action="store_true", help="read a truncated (killed) log")
+    p.set_defaults(func=cmd_export)
+
+    p = sub.add_parser("plot", help="regenerate the review plots from a log alone")
+    p.add_argument("log", metavar="LOG")
+    p.add_argument("--out", default=None, metavar="DIR", help="default: the log's folder")
+    p.add_argument("--stream", action="store_true", help="read a truncated (killed) log")
+    p.set_defaults(func=cmd_plot)
+
+    p = sub.add_parser("report", help="write one self-contained HTML review report of a log")
+    p.add_argument("log", metavar="LOG")
+    p.add_argument("--out", default=None, metavar="FILE.html", help="default: report.html beside the log")
+    p.set_defaults(func=cmd_report)
+
+
+def cmd_inspect(args) -> int:
+    from bbw_mj.logs.mcap import read_log
+    log = read_log(args.log, stream=args.stream)
+    print(f"log: {log.path}  status: {log.status}")
+    for group, fields in log.topics.items():      # /sample's groups, /controller
+        t = fields["time"]
+        print(f"  {group:<14} {len(t):>8} samples  t = {t[0]:.4f} … {t[-1]:.4f} s  "
+              f"fields: {', '.join(k for k in fields if k != 'time')}")
+    for name, md in log.metadata.items():
+        print(f"  metadata {name}: " + ", ".join(f"{k}={v}" for k, v in md.items()))
+    print("  attachments: " + ", ".join(f"{k} ({len(v)} B)" for k, v in log.attachments.items()))
+    for e in log.events:
+        if e["kind"] != "start":
+            print(f"  event t={e['time']:.4f} s {e['kind']}: {e['message']}")
+    if args.params:
+        print(log.params_toml)
+    summary = Path(args.log).with_name("summary.json")
+    if summary.exists():
+        import json
+        m = json.loads(summary.read_text()).get("metrics", {})
+        for k, v in m.items():
+            print(f"  metric {k} = {v:.6g}")
+    return 0
+
+
+def cmd_export(args) -> int:
+    from bbw_mj.logs.mcap import read_log
+    from bbw_mj.logs.tables import write_export_csv
+    ch = read_log(args.log, stream=args.stream).channels()
+    rows = write_export_csv(ch, args.csv, source=str(args.log))
+    print(f"wrote {args.csv} ({rows} rows)")
+    return 0
+
+
+def cmd_plot(args) -> int:
+    import tomllib
+
+    from bbw_mj.feel.profile import feel_profile_from_toml_table
+    from bbw_mj.logs.mcap import read_log
+    from bbw_mj.plots.review import review_plots
+    log = read_log(args.log, stream=args.stream)
+    params = tomllib.loads(log.params_toml)
+    profile = feel_profile_from_toml_table(params["feel"])
+    out = Path(args.out) if args.out else Path(args.log).parent
+    written = review_plots(log.channels(), profile, out,
+                           title=f"{params['run']['controller']}")
+    for k, v in written.items():
+        print(f"  {k}: {v}")
+    return 0
+
+
+def cmd_report(args) -> int:
+    from bbw_mj.runs.report import write_report
+    print(f"wrote {write_report(args.log, args.out)}")
+    return 0

@@ -1,0 +1,89 @@
+"""The controllers by name: one table that the loop, the command line and the studies read.
+
+Each entry names a controller, says what it is and how to build it (its
+options are the fields of its configuration dataclass); the controller modules
+are imported on first use.  ``plant_options`` gives the options a controller needs
+for a plant it is known to run on (e.g. the feedback-linearizing controller's
+compensation of a valve with spool dynamics).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable
+
+from bbw_mj.errors import ParameterError
+
+
+def _no_options(plant) -> dict:
+    return {}
+
+
+@dataclass(frozen=True)
+class ControllerEntry:
+    """One controller of the registry."""
+
+    name: str
+    summary: str                                #: one line, for help texts
+    build: Callable                             #: (model_testbed, period_s, **options) -> controller
+    feedback: bool                              #: closes the loop (selectable for run/sweep/compare)
+    plant_options: Callable[[object], dict] = _no_options   #: plant testbed -> default options
+
+
+def _feedback_linearization(model_testbed, period, **options):
+    from controllers.feedback_linearization import (FeedbackLinearizationConfig,
+                                                    FeedbackLinearizingController)
+    return FeedbackLinearizingController(model_testbed, period,
+                                         FeedbackLinearizationConfig(**options))
+
+
+def _feedback_linearization_plant_options(plant) -> dict:
+    from controllers.feedback_linearization import valve_compensation_options
+    return valve_compensation_options(plant.valve)
+
+
+def _pid(model_testbed, period, **options):
+    from controllers.pid import PidController
+    from controllers.pid_tuning import PidConfig
+    gains = options.pop("gains", None)
+    return PidController(model_testbed, period, PidConfig(**options), gains=gains)
+
+
+def _open_loop(model_testbed, period, **options):
+    from controllers.open_loop import OpenLoopValve
+    return OpenLoopValve(period, **options)
+
+
+REGISTRY: dict[str, ControllerEntry] = {e.name: e for e in (
+    ControllerEntry("feedback-linearization",
+                    "feedback linearization with pole placement, eqs. (8)-(18)",
+                    _feedback_linearization, True, _feedback_linearization_plant_options),
+    ControllerEntry("pid", "PI(D) on the piston position with velocity feed-forward (baseline)",
+                    _pid, True),
+    ControllerEntry("open-loop", "plays a valve-command program (options: program=)",
+                    _open_loop, False),
+)}
+
+#: Every name :func:`make_controller` accepts.
+CONTROLLERS = tuple(REGISTRY)
+#: The closed-loop controllers (what ``run``, ``compare`` and sweeps offer).
+FEEDBACK_CONTROLLERS = tuple(name for name, e in REGISTRY.items() if e.feedback)
+
+
+def controller_entry(name: str) -> ControllerEntry:
+    """The registry entry of ``name``; an unknown name raises ParameterError."""
+    try:
+        return REGISTRY[name]
+    except KeyError:
+        raise ParameterError("controller", name, "one of " + ", ".join(CONTROLLERS),
+                             "unknown controller") from None
+
+
+def make_controller(name: str, model_testbed, period: float, **options):
+    """A controller by ``name`` for control period ``period`` (s) and its own testbed model.
+
+    Options: 'feedback-linearization' → fields of FeedbackLinearizationConfig;
+    'pid' → fields of PidConfig, or ``gains=PidGains(...)``; 'open-loop' →
+    ``program=`` (its model_testbed is ignored: it holds no model).
+    """
+    return controller_entry(name).build(model_testbed, period, **options)
