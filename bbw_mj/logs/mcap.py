@@ -27,11 +27,8 @@ earlier layout (one JSON message per group topic, non-finite numbers as null).
 from __future__ import annotations
 
 import json
-import platform
 import re
 import struct
-import subprocess
-import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -129,32 +126,8 @@ def schema_fields(text: str) -> list[tuple[str | None, str]]:
     return out
 
 
-def git_commit(repo: Path | None = None) -> str:
-    """The checkout's commit (with '+dirty' if modified), or '' when unknown."""
-    repo = repo or Path(__file__).resolve().parents[2]
-    try:
-        sha = subprocess.run(["git", "-C", str(repo), "rev-parse", "HEAD"], capture_output=True,
-                             text=True, timeout=5).stdout.strip()
-        dirty = subprocess.run(["git", "-C", str(repo), "status", "--porcelain", "--untracked-files=no"],
-                               capture_output=True, text=True, timeout=5).stdout.strip()
-        return sha + ("+dirty" if sha and dirty else "")
-    except (OSError, subprocess.SubprocessError):
-        return ""
-
-
-def provenance(seed: int | None = None, argv=None) -> dict[str, str]:
-    """Versions, commit, seed and command line, as MCAP metadata (strings)."""
-    import mujoco
-
-    from bbw_mj import __version__
-    return {"bbw_mj": __version__, "mujoco": mujoco.__version__, "numpy": np.__version__,
-            "python": platform.python_version(), "git_commit": git_commit(),
-            "seed": "" if seed is None else str(seed),
-            "command_line": " ".join(sys.argv if argv is None else argv)}
-
-
 class McapSink:
-    """Streams a run into an MCAP file (a :class:`bbw_mj.sim.Sink`)."""
+    """Streams a run into an MCAP file (a :class:`bbw_mj.loop.simulate.Sink`)."""
 
     def __init__(self, path: str | Path, *, units: dict, attachments: dict[str, tuple[str, bytes]],
                  metadata: dict[str, str]):

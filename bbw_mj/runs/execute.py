@@ -41,7 +41,8 @@ def execute(spec: RunSpec, out: str | Path, *, progress=None, plots: bool = True
     records it; the :class:`SimulationDiverged` is then re-raised.
     """
     from bbw_mj.errors import SimulationDiverged
-    from bbw_mj.logs.mcap import McapSink, provenance
+    from bbw_mj.logs.mcap import McapSink
+    from bbw_mj.runs.provenance import provenance
     from bbw_mj.loop.channels import CHANNELS
     from bbw_mj.loop.metrics import compute_metrics
     from bbw_mj.rig.spec import model_xml
