@@ -5,7 +5,7 @@ Protocol-compatible with ``controllers.base.Controller``: the loop calls
 evaluated at the sample times t_k = k·period, counted from ``reset`` (not from
 the measurement's time stamp, which a sensor delay may shift).  The command is
 saturated to [−1, 1]; ``Command.valve_unsaturated`` keeps the program value.
-``model`` is None: :func:`bbw_mj.sim.simulate` then builds the reference
+``model`` is None: :func:`bbw_mj.loop.simulate.simulate` then builds the reference
 generator on the plant's testbed.
 """
 

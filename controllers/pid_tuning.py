@@ -1,33 +1,8 @@
-"""Baseline: PI(D) piston-position control with velocity feed-forward (docs/baseline.md).
+"""Tuning the PI(D) baseline on the sampled linearized plant, and its loop analysis.
 
-The controller a practitioner would put on a valve-driven cylinder, tuned by a
-stated procedure on the plant linearized at an operating point (default: rest).
-
-Linear model (:func:`linearize`), states δx = (s_k, ṡ_k, p1, p2), input δU,
-output δs_k; Coulomb friction is dropped (zero slope away from ṡ = 0):
-
-    m·δs̈ = A1·δp1 − A2·δp2 − a_f·δṡ + K_F·δs
-    δṗ1  = E1/V1·(K_q1±·δU + (K_c1 − C_L)·δp1 + C_L·δp2 − A1·δṡ)
-    δṗ2  = E2/V2·(K_q2±·δU + C_L·δp1 + (K_c2 − C_L)·δp2 + A2·δṡ)
-
-m = m(φ) (exact, barrel swing included), K_F = ∂F_k/∂s_k = −F_p·r2·J'/J³ at a
-constant pad force, K_q = ∂Q/∂U one-sided (± for U ≷ 0: the valve law has a
-kink at 0), K_c = ∂Q/∂p (0 for the paper's critical-centre valve at U = 0).
-With K_c = C_L = K_F = 0 the U → s_k transfer function is
-
-    s_k/U = G± / (s·(m·s² + a_f·s + K_h)),  G± = A1·E1/V1·K_q1± − A2·E2/V2·K_q2±,
-
-K_h = A1²E1/V1 + A2²E2/V2 the oil-column stiffness.  The weighted mean pressure
-w ∝ V1·A2·p1/E1 + V2·A1·p2/E2 then integrates U without reaching s_k; it is
-removed before discretizing (:meth:`LinearPlant.minimal`).
-
-Control law at each sample (e = s_kd − s_k, ṡ_k from a 2nd-order critical
-state-variable filter of the measured s_k):
-
-    U = kp·e + I + kd·(ṡ_kd − ṡ_k) + kff±·ṡ_kd,   I ← I + ki·T·e  (backward Euler)
-
-with conditional integration (I is frozen while the command is saturated and
-e pushes it further out) and |I| ≤ 1.
+The loop of :class:`controllers.pid.PidController` on the ZOH-discretized plant of
+:func:`bbw_mj.physics.linearization.linearize` (valve lag and hold included):
+frequency response, closed-loop poles, gain and phase margins (:class:`SampledLoop`).
 
 Tuning (:func:`tune_pid`), on the ZOH-discretized loop of both flow
 directions: kp such that the gain margin and the loop gain at the lightly damped

@@ -1,7 +1,7 @@
 """The pedal-feel law, eq. (1) of the paper, and its online solver.
 
 Eq. (1): F_p = k(s)·s + d(s)·ṡ + F_c(s), with an apply and a release parameter
-set (:mod:`bbw_mj.feel_profile`).  With the thresholds G_a(s) = f_a(s) + F_c,a(s)
+set (:mod:`bbw_mj.feel.profile`).  With the thresholds G_a(s) = f_a(s) + F_c,a(s)
 and G_r(s) = f_r(s) − F_c,r(s) (both strictly increasing, G_r <= G_a), the
 measured pad force F (N) drives the travel s (m) by the stick/slip rule
 

@@ -1,1 +1,4 @@
-"""logs"""
+"""Files out of a run: MCAP logs (writer and reader), tables (CSV, Parquet), atomic writes.
+
+A leaf: imports only the base modules, params, physics and feel.
+"""

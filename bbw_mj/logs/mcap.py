@@ -37,7 +37,7 @@ import numpy as np
 
 from bbw_mj.errors import BbwError
 
-#: Group → channels of ``bbw_mj.sim.CHANNELS`` it carries: the nested messages of a
+#: Group → channels of ``bbw_mj.loop.channels.CHANNELS`` it carries: the nested messages of a
 #: ``/sample`` message (and, in the earlier layout, one topic each).
 TOPICS = {
     "/driver": ("driver_force", "pad_force", "pad_force_measured"),

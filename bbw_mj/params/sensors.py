@@ -1,4 +1,7 @@
-"""Sensor models of the rig with optional, seeded imperfections."""
+"""Sensor configuration of the rig: resolutions, noise, delay and the noise seed (SI).
+
+The models that apply it are :class:`bbw_mj.rig.sensors.Sensors`.
+"""
 
 from __future__ import annotations
 

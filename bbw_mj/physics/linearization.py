@@ -1,7 +1,4 @@
-"""Baseline: PI(D) piston-position control with velocity feed-forward (docs/baseline.md).
-
-The controller a practitioner would put on a valve-driven cylinder, tuned by a
-stated procedure on the plant linearized at an operating point (default: rest).
+"""The testbed linearized at an operating point, and the steady state of a running valve.
 
 Linear model (:func:`linearize`), states δx = (s_k, ṡ_k, p1, p2), input δU,
 output δs_k; Coulomb friction is dropped (zero slope away from ṡ = 0):
@@ -21,21 +18,9 @@ K_h = A1²E1/V1 + A2²E2/V2 the oil-column stiffness.  The weighted mean pressur
 w ∝ V1·A2·p1/E1 + V2·A1·p2/E2 then integrates U without reaching s_k; it is
 removed before discretizing (:meth:`LinearPlant.minimal`).
 
-Control law at each sample (e = s_kd − s_k, ṡ_k from a 2nd-order critical
-state-variable filter of the measured s_k):
-
-    U = kp·e + I + kd·(ṡ_kd − ṡ_k) + kff±·ṡ_kd,   I ← I + ki·T·e  (backward Euler)
-
-with conditional integration (I is frozen while the command is saturated and
-e pushes it further out) and |I| ≤ 1.
-
-Tuning (:func:`tune_pid`), on the ZOH-discretized loop of both flow
-directions: kp such that the gain margin and the loop gain at the lightly damped
-oil-column resonance (ζ ≈ 0.01) both clear 6 dB, lowered if the phase margin
-is below 45°; ki = kp·ω_c/10, ω_c the crossover of the proportional loop;
-kd = kp·T_d with T_d = 0 by default (velocity feedback cannot damp the oil
-column); kff± = the inverse steady velocity gain of the running valve
-(:func:`running_state`) per direction, or K_h/G± ('rest').  docs/baseline.md.
+:func:`running_state` is the steady motion of the piston under a constant command
+(the valve's velocity gain per flow direction).  Used by the PI tuning
+(:mod:`controllers.pid_tuning`) and its report; docs/baseline.md.
 """
 
 from __future__ import annotations
@@ -167,7 +152,7 @@ def linearize(testbed: Testbed, phi: float = 0.0, pad_force: float = 0.0) -> Lin
     """Linearize valve, chambers and lever at pedal angle ``phi`` (rad) under a constant
     pad force ``pad_force`` (N), valve centred (U = 0).
 
-    Pressures from :func:`bbw_mj.hydraulics.rest_pressures` (p2 at mid supply, p1
+    Pressures from :func:`bbw_mj.physics.hydraulics.rest_pressures` (p2 at mid supply, p1
     from the force balance against F_k = F_p·r2/J): an equilibrium of the
     critical-centre, leak-free valve.  A testbed with spool dynamics adds the
     states (spool, spool_rate); the flows then follow the spool position.

@@ -1,18 +1,4 @@
-"""Side-by-side comparison of two or more testbeds on the same scenarios.
-
-:func:`compare_testbeds` runs every testbed on every scenario (closed loop, through
-an executor of :mod:`bbw_mj.executors`, arrays kept for the plots) and writes
-
-* ``compare.csv`` (SI) and ``compare.md`` (readable units): the linkage figures
-  (pedal ratio over the travel, stroke used, mount, areas) and, per scenario,
-  the run's metrics (peak and RMS tracking error, peak pressures, peak piston
-  force, required flow, peak |U| and saturation time, stroke used);
-* ``pedal_ratio.png``: pedal ratio against pad travel, overlaid;
-* ``tracking_<scenario>.png`` and ``pressures_<scenario>.png``: tracking error and
-  valve command, chamber pressures, overlaid;
-* ``linkage.png``: a to-scale schematic of each linkage (hinge, lever, pad, rod
-  eye, cylinder barrel, piston and rod, mount) at rest and at full travel.
-"""
+"""Figures of a testbed comparison: pedal ratio over travel, tracking, pressures, linkages."""
 
 from __future__ import annotations
 

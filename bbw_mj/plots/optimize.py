@@ -1,21 +1,4 @@
-"""Geometry optimization: the sweep's objective minimized by differential evolution.
-
-The problem is a sweep definition (:mod:`bbw_mj.sweep`): its fields' bounds are
-the search box (log-scaled fields are searched in log space), its scenarios,
-model and :class:`~bbw_mj.sweep.Objective` define J(x).  A candidate x is one
-point: its cases on every scenario, evaluated by the same
-:func:`~bbw_mj.sweep.evaluate_case` as a sweep, in a worker of the executor.
-
-:func:`scipy.optimize.differential_evolution` runs with
-``updating="deferred"`` (a whole generation at a time) and
-``workers=<map through the executor>``: each generation is one batch of
-``executor.submit`` calls whose results are read in candidate order, so the
-search is identical on any executor and any number of workers.  Every
-candidate's records go into ``OUT/cases/`` (keyed by the case hash, as a
-sweep's): an optimization started again with the same definition and seed
-replays the finished generations from them.  The best point is written as a
-testbed TOML file ready for ``bbw-mj run --testbed``.
-"""
+"""Figure of a geometry optimization: the objective per generation and the points tried."""
 
 from __future__ import annotations
 

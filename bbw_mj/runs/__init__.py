@@ -1,1 +1,2 @@
-"""runs"""
+"""A run: its specification, its execution into a folder, provenance and the HTML report.
+"""

@@ -1,7 +1,7 @@
 """Side-by-side comparison of two or more testbeds on the same scenarios.
 
 :func:`compare_testbeds` runs every testbed on every scenario (closed loop, through
-an executor of :mod:`bbw_mj.executors`, arrays kept for the plots) and writes
+an executor of :mod:`bbw_mj.studies.executors`, arrays kept for the plots) and writes
 
 * ``compare.csv`` (SI) and ``compare.md`` (readable units): the linkage figures
   (pedal ratio over the travel, stroke used, mount, areas) and, per scenario,

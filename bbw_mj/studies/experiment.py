@@ -2,7 +2,7 @@
 
 ``python -m bbw_mj.studies.experiment [--out docs]`` runs fast-apply and slow-apply
 with the feedback-linearizing controller and the tuned PID baseline under the
-ideal and the realistic setting (``bbw_mj.presets``), in parallel processes,
+ideal and the realistic setting (``bbw_mj.params.presets``), in parallel processes,
 writes the review figures of the feedback-linearizing runs into
 ``OUT/figures/`` and the metrics table into ``OUT/results.md`` (and JSON), and
 prints the table.  README's results section is that table.

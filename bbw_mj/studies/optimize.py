@@ -1,10 +1,10 @@
 """Geometry optimization: the sweep's objective minimized by differential evolution.
 
-The problem is a sweep definition (:mod:`bbw_mj.sweep`): its fields' bounds are
+The problem is a sweep definition (:mod:`bbw_mj.studies.sweep`): its fields' bounds are
 the search box (log-scaled fields are searched in log space), its scenarios,
-model and :class:`~bbw_mj.sweep.Objective` define J(x).  A candidate x is one
+model and :class:`~bbw_mj.studies.sweep.objective.Objective` define J(x).  A candidate x is one
 point: its cases on every scenario, evaluated by the same
-:func:`~bbw_mj.sweep.evaluate_case` as a sweep, in a worker of the executor.
+:func:`~bbw_mj.studies.sweep.cases.evaluate_case` as a sweep, in a worker of the executor.
 
 :func:`scipy.optimize.differential_evolution` runs with
 ``updating="deferred"`` (a whole generation at a time) and

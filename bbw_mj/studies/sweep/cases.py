@@ -1,31 +1,11 @@
-"""Geometry sweeps: definition (TOML), cases, validation, resumable runner, results table.
+"""One case of a sweep (one point on one scenario): validated, then evaluated.
 
-A sweep varies dotted testbed fields (``geometry.r1``, ``cylinder.bore``, …)
-over bounds, on a grid or a seeded Latin-hypercube sample, and runs every point
-on every scenario.  Each *case* (one point on one scenario) is a pure function
-of its inputs (:func:`evaluate_case`): the same case gives the same record,
-bit for bit, in any process and on any executor.  The runner
-
-1. validates every case first (field ranges, linkage over the travel, feel
-   travel): an impossible geometry becomes an ``invalid`` record with the
-   reason and is never simulated;
-2. sends the valid cases to an executor (:mod:`bbw_mj.executors`) with
-   ``submit``; a divergence or any other failure of a case becomes a
-   ``diverged`` / ``error`` record and never stops the sweep;
-3. writes each finished case atomically as ``cases/<hash>.json`` (write, fsync,
-   rename), keyed by a SHA-256 of the case's complete inputs; a sweep started
-   again skips every case whose record exists;
-4. rebuilds the table from the records in case-id order (never in completion
-   order): ``results.csv`` (and ``results.parquet`` with pyarrow), the ranking
-   of the points, the metric maps and ranking plots, ``sweep.json`` (counts,
-   timing) and ``sweep.toml`` (the definition, self-contained).
-
-Two models evaluate a case: ``closed-loop`` (the MuJoCo simulation with the
-controller, :func:`bbw_mj.sim.simulate`) and ``quasi-static`` (no simulation:
-rigid-body inverse dynamics along the desired trajectory with incompressible
-oil and the steady valve law, :func:`quasi_static_metrics`; milliseconds per
-case, for screening).  The objective used for ranking and optimization is
-:class:`Objective` (docs/geometry.md).
+:func:`check_case` rejects an impossible geometry without simulating (an
+``invalid`` record with the reason); :func:`evaluate_case` runs a valid case with
+the closed-loop model (:meth:`bbw_mj.runs.spec.RunSpec.simulate`, optionally with
+an MCAP log) or the quasi-static one and returns its record.  A case is a pure
+function of its inputs: the same record, bit for bit, in any process and on any
+executor; a divergence or any other failure becomes a record, never an exception.
 """
 
 from __future__ import annotations
@@ -86,7 +66,7 @@ def evaluate_case(task: CaseTask) -> dict:
     """Run one case; return its record (never raises for a failing case).
 
     The record: hash, status ('ok', 'invalid', 'diverged', 'error'), reason,
-    figures (:func:`linkage_figures`), metrics (SI, keys of :mod:`bbw_mj.metrics`),
+    figures (:func:`linkage_figures`), metrics (SI, keys of :mod:`bbw_mj.loop.metrics`),
     log (MCAP path or None) and wall_s (the only field that is not a pure function
     of the inputs; it is kept out of the results table).
     """
