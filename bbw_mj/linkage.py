@@ -15,9 +15,10 @@ s_k = d − (l_c0 − s_k0)) and E' = dE/dφ = (−E_z, E_x), E'' = −E, E·E' 
 
 Every function takes the math module ``m`` to compute with: :mod:`math` for
 plain floats (the simulation loop's fast path, the default) or :mod:`numpy` for
-arrays; the arithmetic is otherwise the same, so both round alike.  Inertia,
-forces and the pedal ratio are built on these in :mod:`bbw_mj.physics.kinematics`;
-the validity check of a geometry in :func:`bbw_mj.params.testbed.check_linkage`.
+arrays; both run the same operations in the same order, only sin, cos and hypot
+are the module's own.  Effective mass, forces and the pedal ratio are built on
+these in :mod:`bbw_mj.physics.kinematics`, the validity check of a geometry in
+:func:`bbw_mj.params.testbed.check_linkage`.
 """
 
 from __future__ import annotations

@@ -1,31 +1,18 @@
-"""Geometry sweeps: definition (TOML), cases, validation, resumable runner, results table.
+"""A sweep's definition: its TOML form, its validation, and the cases it defines.
 
 A sweep varies dotted testbed fields (``geometry.r1``, ``cylinder.bore``, …)
 over bounds, on a grid or a seeded Latin-hypercube sample, and runs every point
-on every scenario.  Each *case* (one point on one scenario) is a pure function
-of its inputs (:func:`evaluate_case`): the same case gives the same record,
-bit for bit, in any process and on any executor.  The runner
-
-1. validates every case first (field ranges, linkage over the travel, feel
-   travel): an impossible geometry becomes an ``invalid`` record with the
-   reason and is never simulated;
-2. sends the valid cases to an executor (:mod:`bbw_mj.executors`) with
-   ``submit``; a divergence or any other failure of a case becomes a
-   ``diverged`` / ``error`` record and never stops the sweep;
-3. writes each finished case atomically as ``cases/<hash>.json`` (write, fsync,
-   rename), keyed by a SHA-256 of the case's complete inputs; a sweep started
-   again skips every case whose record exists;
-4. rebuilds the table from the records in case-id order (never in completion
-   order): ``results.csv`` (and ``results.parquet`` with pyarrow), the ranking
-   of the points, the metric maps and ranking plots, ``sweep.json`` (counts,
-   timing) and ``sweep.toml`` (the definition, self-contained).
-
-Two models evaluate a case: ``closed-loop`` (the MuJoCo simulation with the
-controller, :func:`bbw_mj.sim.simulate`) and ``quasi-static`` (no simulation:
-rigid-body inverse dynamics along the desired trajectory with incompressible
-oil and the steady valve law, :func:`quasi_static_metrics`; milliseconds per
-case, for screening).  The objective used for ranking and optimization is
-:class:`Objective` (docs/geometry.md).
+on every scenario.  :func:`load_sweep` / :func:`sweep_from_table` read and check
+a definition (models/sweeps/example.toml; docs/geometry.md): the top-level
+options (:class:`SweepOptions`), the ``[sampling]`` table (:class:`Sampling`),
+each ``[[fields]]`` table (:class:`FieldRange`), ``[plots]``
+(:class:`PlotOptions`) and ``[objective]`` are declared like the parameter
+files, with units and ranges (:mod:`bbw_mj.params.fields`), and built with
+:func:`bbw_mj.params.toml.from_toml_table`, so every error names the file and
+the field.  :class:`SweepDefinition` is the checked result; its
+:meth:`~SweepDefinition.cases` are the (point, scenario) pairs and
+:meth:`~SweepDefinition.task` gives the picklable inputs of one case
+(:class:`CaseTask`, hashed for resuming).
 """
 
 from __future__ import annotations
@@ -49,10 +36,19 @@ from bbw_mj.feel.profile import (
     feel_profile_to_toml_table,
     load_feel_profile,
 )
+from bbw_mj.loop.timing import LoopTiming
+from bbw_mj.params.fields import check_fields, option, quantity
+from bbw_mj.params.presets import SETTINGS
 from bbw_mj.params.scenarios import Scenario, load_scenario, scenario_from_table
-from bbw_mj.params.testbed import Testbed, load_testbed, testbed_float_fields, testbed_from_table
+from bbw_mj.params.testbed import (
+    Testbed,
+    load_testbed,
+    testbed_float_fields,
+    testbed_from_table,
+)
 from bbw_mj.params.toml import from_toml_table, read_toml, to_toml_table
 from bbw_mj.studies.sweep.objective import Objective
+from controllers.registry import FEEDBACK_CONTROLLERS
 
 #: Bumped when the record format or the evaluation changes: old records no longer match.
 RECORD_VERSION = 2
@@ -65,12 +61,6 @@ STATUSES = ("ok", "invalid", "diverged", "error")
 MODELS = ("closed-loop", "quasi-static")
 
 
-SETTINGS = ("ideal", "realistic")
-
-
-SWEEP_CONTROLLERS = ("feedback-linearization", "pid")
-
-
 #: Most cases one sweep may define.
 MAX_CASES = 1_000_000
 
@@ -80,18 +70,91 @@ class SweepError(BbwError):
 
 
 # --------------------------------------------------------------------------------------
-# Definition
+# The tables of a definition file
 # --------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class SweepOptions:
+    """The top-level options of a sweep file (keys of the same names)."""
+
+    name: str | None = option("name of the sweep (omitted: the file's stem)", default=None)
+    description: str = option("free text", default="")
+    controller: str = option("the closed-loop controller", choices=FEEDBACK_CONTROLLERS,
+                             default="feedback-linearization")
+    setting: str = option("ideal or realistic plant, model and sensors (docs/control.md)",
+                          choices=SETTINGS, default="ideal")
+    model: str = option("closed-loop (MuJoCo simulation) or quasi-static (no simulation)",
+                        choices=MODELS, default="closed-loop")
+    duration: float | None = quantity("s", "of each scenario (omitted: the scenario's length)",
+                                      ge=1e-6, le=3600.0, default=None)
+    physics_step: float | None = quantity("s", "physics step (omitted: the model's default)",
+                                          ge=1e-8, le=1e-3, default=None)
+    control_period: float = quantity("s", "control period, a whole multiple of physics_step",
+                                     ge=1e-6, le=1.0, default=1e-4)
+    seed: int = option("sensor-noise seed of the realistic setting", ge=0, default=1)
+
+    def __post_init__(self) -> None:
+        check_fields(self)
+
+
+@dataclass(frozen=True)
+class Sampling:
+    """The ``[sampling]`` table: which points of the fields' ranges are run."""
+
+    method: str = option("grid: every combination of the fields' values; lhs: a Latin "
+                         "hypercube of n points", choices=("grid", "lhs"), default="grid")
+    n: int = option("lhs: number of points", ge=0, le=MAX_CASES, default=0)
+    seed: int = option("lhs: seed of the sample", ge=0, default=1)
+
+    def __post_init__(self) -> None:
+        check_fields(self)
+
+
+@dataclass(frozen=True)
+class PlotOptions:
+    """The ``[plots]`` table: the metric maps of a sweep."""
+
+    map: tuple[str, ...] | None = option("the one or two swept fields of the maps "
+                                         "(omitted: the first two)", default=None)
+    metrics: tuple[str, ...] = option("metrics (columns) to map", default=())
+
+
+_OPTIONS, _SAMPLING = SweepOptions(), Sampling()
+
+#: Every top-level key of a sweep file.
+_TOP_KEYS = ({f.name for f in dataclasses.fields(SweepOptions)}
+             | {"base", "feel", "scenarios", "sampling", "fields", "objective", "plots"})
+
+
 @dataclass(frozen=True)
 class FieldRange:
     """One swept testbed field: dotted path, bounds (SI), grid points or values, scale."""
 
-    path: str
-    low: float
-    high: float
-    points: int | None = None            #: grid: number of values over [low, high]
-    values: tuple[float, ...] = ()       #: grid: explicit values (override points)
-    scale: str = "linear"                #: 'linear' or 'log' (grid spacing and LHS)
+    path: str = option("a float testbed field, dotted (geometry.r1, cylinder.bore, ...)",
+                       choices=tuple(testbed_float_fields()))
+    low: float | None = quantity("", "lower bound, the field's SI unit (omitted with values: "
+                                 "their minimum)", default=None)
+    high: float | None = quantity("", "upper bound, the field's SI unit (omitted with values: "
+                                  "their maximum)", default=None)
+    points: int | None = option("grid: number of values over [low, high]", ge=1, le=10000,
+                                default=None)
+    values: tuple[float, ...] = option("grid: explicit values (override points)", default=())
+    scale: str = option("grid spacing and LHS strata", choices=("linear", "log"),
+                        default="linear")
+
+    def __post_init__(self) -> None:
+        check_fields(self)
+        if not all(math.isfinite(v) for v in self.values):
+            raise ParameterError("values", list(self.values), "an array of finite numbers")
+        if self.low is None or self.high is None:
+            if not self.values:
+                raise ParameterError("low/high", None, "both bounds, SI units", "missing field")
+            object.__setattr__(self, "low", min(self.values) if self.low is None else self.low)
+            object.__setattr__(self, "high", max(self.values) if self.high is None else self.high)
+        low, high = self.low, self.high
+        if not low < high and not (self.values and low == high):
+            raise ParameterError("high", high, f"> low = {low:g}", "empty range")
+        if self.scale == "log" and low <= 0:
+            raise ParameterError("low", low, "> 0 for scale = 'log'")
 
     def grid(self) -> tuple[float, ...]:
         """The grid values of this field."""
@@ -176,27 +239,30 @@ class CaseTask:
 
 @dataclass(frozen=True)
 class SweepDefinition:
-    """A complete sweep (see models/sweeps/example.toml for the file form)."""
+    """A complete, checked sweep (the file form: models/sweeps/example.toml).
+
+    The defaults are those of :class:`SweepOptions` and :class:`Sampling`.
+    """
 
     name: str
     base: Testbed
     fields: tuple[FieldRange, ...]
     scenarios: tuple[Scenario, ...]
     feel: FeelProfile
-    method: str = "grid"                  #: 'grid' or 'lhs'
-    n: int = 0                            #: lhs: number of points
-    sample_seed: int = 1                  #: lhs seed
-    controller: str = "feedback-linearization"
-    setting: str = "ideal"
-    model: str = "closed-loop"
-    duration: float | None = None         #: s
-    physics_step: float | None = None     #: s
-    control_period: float = 1e-4          #: s
-    seed: int = 1                         #: sensor-noise seed (realistic)
+    method: str = _SAMPLING.method                  #: 'grid' or 'lhs'
+    n: int = _SAMPLING.n                            #: lhs: number of points
+    sample_seed: int = _SAMPLING.seed               #: lhs seed
+    controller: str = _OPTIONS.controller
+    setting: str = _OPTIONS.setting
+    model: str = _OPTIONS.model
+    duration: float | None = _OPTIONS.duration      #: s
+    physics_step: float | None = _OPTIONS.physics_step  #: s
+    control_period: float = _OPTIONS.control_period  #: s
+    seed: int = _OPTIONS.seed                       #: sensor-noise seed (realistic)
     objective: Objective = Objective()
-    map_fields: tuple[str, ...] = ()      #: the two fields of the metric maps
+    map_fields: tuple[str, ...] = ()                #: the two fields of the metric maps
     map_metrics: tuple[str, ...] = ()
-    description: str = ""
+    description: str = _OPTIONS.description
 
     # -- sample -------------------------------------------------------------
     def points(self) -> list[tuple[float, ...]]:
@@ -258,11 +324,9 @@ class SweepDefinition:
         return t
 
 
-_TOP_KEYS = {"name", "description", "base", "feel", "scenarios", "controller", "setting",
-             "model", "duration", "physics_step", "control_period", "seed", "sampling",
-             "fields", "objective", "plots"}
-
-
+# --------------------------------------------------------------------------------------
+# Reading a definition
+# --------------------------------------------------------------------------------------
 def _resolve(value: str, folder: Path | None) -> str:
     """A path relative to the sweep file's folder; names (no suffix, no /) unchanged."""
     p = Path(value)
@@ -272,73 +336,27 @@ def _resolve(value: str, folder: Path | None) -> str:
     return value
 
 
-def _number(table: dict, key: str, where, default=None, *, lo=None, hi=None,
-            integer=False):
-    v = table.get(key, default)
-    if v is None:
-        return None
-    ok = (not isinstance(v, bool) and isinstance(v, int) if integer
-          else not isinstance(v, bool) and isinstance(v, (int, float)) and math.isfinite(v))
-    if not ok or (lo is not None and v < lo) or (hi is not None and v > hi):
-        rng = f"{'' if lo is None else f'{lo:g} <= '}x{'' if hi is None else f' <= {hi:g}'}"
-        raise ParameterError(key, v, ("an integer " if integer else "a number ") + rng,
-                             None, where)
-    return int(v) if integer else float(v)
-
-
-def _choice(table: dict, key: str, choices, default, where, prefix: str = "") -> str:
-    v = table.get(key, default)
-    if v not in choices:
-        raise ParameterError(prefix + key, v, "one of " + ", ".join(repr(c) for c in choices), None,
-                             where)
-    return v
-
-
-def _field_range(t: Any, i: int, known: dict, where) -> FieldRange:
-    prefix = f"fields[{i}]"
-    if not isinstance(t, dict):
-        raise ParameterError(prefix, t, "a table with path, low, high", "wrong type", where)
-    unknown = sorted(set(t) - {"path", "low", "high", "points", "values", "scale"})
-    if unknown:
-        raise ParameterError(f"{prefix}.{unknown[0]}", t[unknown[0]],
-                             "path, low, high, points, values, scale", "unknown field", where)
-    path = t.get("path")
-    if path not in known:
-        raise ParameterError(f"{prefix}.path", path, "a float testbed field: "
-                             + ", ".join(known), "not a sweepable field", where)
-    scale = _choice(t, "scale", ("linear", "log"), "linear", where, prefix + ".")
-    values = t.get("values", [])
-    if not isinstance(values, list) or not all(
-            isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
-            for v in values):
-        raise ParameterError(f"{prefix}.values", values, "an array of finite numbers", None,
-                             where)
-    values = tuple(float(v) for v in values)
-    if values:
-        low = _number(t, "low", where, min(values))
-        high = _number(t, "high", where, max(values))
-    else:
-        if "low" not in t or "high" not in t:
-            raise ParameterError(f"{prefix}.low/high", None, "both bounds, SI units",
-                                 "missing field", where)
-        low, high = _number(t, "low", where), _number(t, "high", where)
-    if not low < high and not (values and low == high):
-        raise ParameterError(f"{prefix}.high", high, f"> low = {low:g}", "empty range", where)
-    if scale == "log" and low <= 0:
-        raise ParameterError(f"{prefix}.low", low, "> 0 for scale = 'log'", None, where)
-    points = _number(t, "points", where, None, lo=1, hi=10000, integer=True)
-    return FieldRange(path, low, high, points, values, scale)
-
-
 def sweep_from_table(table: dict, where: str | Path | None = None,
                      folder: Path | None = None) -> SweepDefinition:
-    """Build and check a sweep definition from a parsed TOML table."""
+    """Build and check a sweep definition from a parsed TOML table.
+
+    ``where`` (the file) is named in every error; relative file names of the base
+    testbed, feel and scenarios are resolved against ``folder``.
+    """
     if not isinstance(table, dict):
         raise ParameterError("<top level>", table, "a table", "wrong type", where)
     unknown = sorted(set(table) - _TOP_KEYS)
     if unknown:
         raise ParameterError(unknown[0], table[unknown[0]], ", ".join(sorted(_TOP_KEYS)),
                              "unknown field", where)
+    opts = from_toml_table(SweepOptions, {f.name: table[f.name]
+                                          for f in dataclasses.fields(SweepOptions)
+                                          if f.name in table}, file=where)
+    if opts.physics_step is not None:
+        try:
+            LoopTiming(opts.physics_step, opts.control_period)
+        except ParameterError as err:
+            raise err.with_context(where) from None
     base = table.get("base", "reference")
     base_tb = testbed_from_table(base, str(where)) if isinstance(base, dict) else \
         load_testbed(_resolve(str(base), folder))
@@ -356,70 +374,48 @@ def sweep_from_table(table: dict, where: str | Path | None = None,
     names = [s.name for s in scenarios]
     if len(set(names)) != len(names):
         raise ParameterError("scenarios", names, "distinct scenario names", "duplicate", where)
-    known = testbed_float_fields()
     raw_fields = table.get("fields")
     if not isinstance(raw_fields, list) or not raw_fields:
         raise ParameterError("fields", raw_fields, "one or more [[fields]] tables", "missing",
                              where)
-    fields = tuple(_field_range(t, i, known, where) for i, t in enumerate(raw_fields))
+    fields = tuple(from_toml_table(FieldRange, t, file=where, prefix=f"fields[{i}]")
+                   for i, t in enumerate(raw_fields))
     paths = [f.path for f in fields]
     if len(set(paths)) != len(paths):
         raise ParameterError("fields", paths, "each field once", "duplicate field", where)
-    sampling = table.get("sampling", {})
-    if not isinstance(sampling, dict):
-        raise ParameterError("sampling", sampling, "a table", "wrong type", where)
-    method = _choice(sampling, "method", ("grid", "lhs"), "grid", where, "sampling.")
-    n = _number(sampling, "n", where, 0, lo=0, hi=MAX_CASES, integer=True)
-    sample_seed = _number(sampling, "seed", where, 1, lo=0, integer=True)
-    extra = sorted(set(sampling) - {"method", "n", "seed"})
-    if extra:
-        raise ParameterError(f"sampling.{extra[0]}", sampling[extra[0]], "method, n, seed",
-                             "unknown field", where)
-    if method == "lhs" and n < 1:
-        raise ParameterError("sampling.n", n, ">= 1 points for method = 'lhs'", None, where)
-    if method == "grid":
-        for f in fields:
+    sampling = from_toml_table(Sampling, table.get("sampling", {}), file=where,
+                               prefix="sampling")
+    if sampling.method == "lhs" and sampling.n < 1:
+        raise ParameterError("sampling.n", sampling.n, ">= 1 points for method = 'lhs'", None,
+                             where)
+    if sampling.method == "grid":
+        for i, f in enumerate(fields):
             if not f.values and f.points is None:
-                raise ParameterError(f"fields[{paths.index(f.path)}].points", None,
+                raise ParameterError(f"fields[{i}].points", None,
                                      "points >= 1 or values for method = 'grid'",
                                      "missing field", where)
         n_points = math.prod(len(f.grid()) for f in fields)
     else:
-        n_points = n
+        n_points = sampling.n
     if n_points * len(scenarios) > MAX_CASES:
         raise ParameterError("fields", n_points * len(scenarios), f"<= {MAX_CASES} cases",
                              "too many cases", where)
-    plots = table.get("plots", {})
-    if not isinstance(plots, dict):
-        raise ParameterError("plots", plots, "a table", "wrong type", where)
-    map_fields = tuple(plots.get("map", paths[:2]))
+    plots = from_toml_table(PlotOptions, table.get("plots", {}), file=where, prefix="plots")
+    map_fields = tuple(paths[:2]) if plots.map is None else plots.map
     if any(p not in paths for p in map_fields) or len(map_fields) > 2:
         raise ParameterError("plots.map", list(map_fields), "one or two of the swept fields",
                              None, where)
-    map_metrics = tuple(plots.get("metrics", ()))
     objective = from_toml_table(Objective, table.get("objective", {}), file=where,
                                 prefix="objective")
-    model = _choice(table, "model", MODELS, "closed-loop", where)
-    d = SweepDefinition(
-        name=str(table.get("name", Path(str(where)).stem if where else "sweep")),
-        description=str(table.get("description", "")),
-        base=base_tb, fields=fields, scenarios=scenarios, feel=feel_p, method=method, n=n,
-        sample_seed=sample_seed,
-        controller=_choice(table, "controller", SWEEP_CONTROLLERS, "feedback-linearization",
-                           where),
-        setting=_choice(table, "setting", SETTINGS, "ideal", where), model=model,
-        duration=_number(table, "duration", where, None, lo=1e-6, hi=3600.0),
-        physics_step=_number(table, "physics_step", where, None, lo=1e-8, hi=1e-3),
-        control_period=_number(table, "control_period", where, 1e-4, lo=1e-6, hi=1.0),
-        seed=_number(table, "seed", where, 1, lo=0, integer=True),
-        objective=objective, map_fields=map_fields, map_metrics=map_metrics)
-    if d.physics_step is not None:
-        ratio = d.control_period / d.physics_step
-        if abs(ratio - round(ratio)) > 1e-6 * ratio or ratio < 1 - 1e-9:
-            raise ParameterError("control_period", d.control_period,
-                                 f"a whole multiple of physics_step = {d.physics_step:g} s",
-                                 None, where)
-    return d
+    return SweepDefinition(
+        name=opts.name if opts.name is not None else (Path(str(where)).stem if where
+                                                      else "sweep"),
+        description=opts.description, base=base_tb, fields=fields, scenarios=scenarios,
+        feel=feel_p, method=sampling.method, n=sampling.n, sample_seed=sampling.seed,
+        controller=opts.controller, setting=opts.setting, model=opts.model,
+        duration=opts.duration, physics_step=opts.physics_step,
+        control_period=opts.control_period, seed=opts.seed, objective=objective,
+        map_fields=map_fields, map_metrics=plots.metrics)
 
 
 def load_sweep(path: str | Path) -> SweepDefinition:
