@@ -8,7 +8,7 @@ import pytest
 from rig_helpers import close_loop, random_geometries
 
 from bbw_mj.physics.kinematics import LeverKinematics
-from bbw_mj.rig.accessor import RigIndex, reset_to_rest
+from bbw_mj.rig.accessor import Rig
 from bbw_mj.rig.spec import build_model
 
 
@@ -80,9 +80,10 @@ def check_against_mujoco(testbed, n_phi=12):
     testbed = testbed.replace(**{"friction.viscous": 0.0, "friction.coulomb": 0.0})
     model = build_model(testbed)
     data = mujoco.MjData(model)
-    idx = RigIndex.of(model)
+    rig = Rig(model, data, testbed)
+    idx = rig.index
     kin = LeverKinematics.from_testbed(testbed)
-    reset_to_rest(model, data, idx)
+    rig.reset_to_rest()
     phis = np.linspace(0.0, testbed.geometry.phi_max, n_phi)
     err_s = err_J = err_m = 0.0
     guess = (0.0, None)

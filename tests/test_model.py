@@ -7,14 +7,15 @@ import numpy as np
 import pytest
 
 from bbw_mj.physics.kinematics import LeverKinematics
-from bbw_mj.rig.accessor import RigIndex, apply_pad_force, loop_gap, reset_to_rest
+from bbw_mj.rig.accessor import Rig
 from bbw_mj.rig.spec import build_model, build_spec, model_xml, rig_xml_path
 
 
 @pytest.fixture(scope="module")
 def rig(reference_testbed):
     model = build_model(reference_testbed)
-    return model, mujoco.MjData(model), RigIndex.of(model)
+    data = mujoco.MjData(model)
+    return model, data, Rig(model, data, reference_testbed)
 
 
 def test_named_parts(rig):
@@ -33,10 +34,11 @@ def test_named_parts(rig):
 
 
 def test_inertia_about_hinge(rig, reference_testbed):
-    model, data, idx = rig
+    model, data, r = rig
+    idx = r.index
     # Pedal + pad about the hinge, with the other joints out of the way:
     M = np.zeros((model.nv, model.nv))
-    reset_to_rest(model, data, idx)
+    r.reset_to_rest()
     mujoco.mj_fullM(model, data, M)
     assert M[idx.pedal_dof, idx.pedal_dof] == pytest.approx(reference_testbed.inertia.I_pedal, rel=1e-6)
     assert M[idx.piston_dof, idx.piston_dof] == pytest.approx(reference_testbed.inertia.m_piston, rel=1e-6)
@@ -53,9 +55,10 @@ def test_params_rebuild_equals_xml_defaults(reference_testbed):
 
 
 def test_rest_keyframe_closes_loop(rig):
-    model, data, idx = rig
-    reset_to_rest(model, data, idx)
-    assert loop_gap(data, idx) < 1e-12
+    model, data, r = rig
+    idx = r.index
+    r.reset_to_rest()
+    assert r.loop_gap() < 1e-12
     assert data.qpos[idx.piston_qpos] == pytest.approx(0.048)
 
 
@@ -65,16 +68,17 @@ def test_loop_gap_under_2kN(reference_testbed):
     spec.joint("pedal_hinge").damping = [5.0, 0.0, 0.0]  # settle the transient
     model = spec.compile()
     data = mujoco.MjData(model)
-    idx = RigIndex.of(model)
+    r = Rig(model, data, reference_testbed)
+    idx = r.index
     kin = LeverKinematics.from_testbed(reference_testbed)
-    reset_to_rest(model, data, idx)
+    r.reset_to_rest()
     rod_force = 2000.0
     data.qfrc_applied[idx.piston_dof] = rod_force
     pad = -rod_force * kin.jacobian(0.0) / reference_testbed.geometry.r2
     for _ in range(5000):
-        apply_pad_force(model, data, idx, pad)
+        r.apply_pad_force(pad)
         mujoco.mj_step(model, data)
-    gap = loop_gap(data, idx)
+    gap = r.loop_gap()
     assert gap < 10e-6, gap  # measured: 0.015 µm
     # The constraint really carries the 2 kN.
     assert np.linalg.norm(data.efc_force[:data.nefc]) == pytest.approx(rod_force, rel=1e-3)
@@ -82,9 +86,10 @@ def test_loop_gap_under_2kN(reference_testbed):
 
 def test_pad_force_sensor(rig, reference_testbed):
     """The strain gauge reads the push (x of the pad site) minus the pad's inertia."""
-    model, data, idx = rig
-    reset_to_rest(model, data, idx)
-    apply_pad_force(model, data, idx, 50.0)
+    model, data, r = rig
+    idx = r.index
+    r.reset_to_rest()
+    r.apply_pad_force(50.0)
     mujoco.mj_forward(model, data)
     f = data.sensordata[idx.sensor_pad_force:idx.sensor_pad_force + 3]
     kin = LeverKinematics.from_testbed(reference_testbed)
@@ -101,9 +106,10 @@ def test_one_second_random_pad_forces_no_warning(reference_testbed):
     no MuJoCo warning, and s_k = s_k(φ) within 10 µm at every step."""
     model = build_model(reference_testbed)
     data = mujoco.MjData(model)
-    idx = RigIndex.of(model)
+    r = Rig(model, data, reference_testbed)
+    idx = r.index
     kin = LeverKinematics.from_testbed(reference_testbed)
-    reset_to_rest(model, data, idx)
+    r.reset_to_rest()
     rng = np.random.default_rng(7)
     phi_max = reference_testbed.geometry.phi_max
     n = int(round(1.0 / model.opt.timestep))
@@ -114,7 +120,7 @@ def test_one_second_random_pad_forces_no_warning(reference_testbed):
         target = 0.5 * phi_max * (1 - np.cos(2 * np.pi * t))      # 0 → full travel → 0
         phi, dphi = data.qpos[idx.pedal_qpos], data.qvel[idx.pedal_dof]
         torque = 40.0 * (target - phi) - 1.0 * dphi              # N·m
-        apply_pad_force(model, data, idx, torque / kin.r2 + noise[i // 100])
+        r.apply_pad_force(torque / kin.r2 + noise[i // 100])
         mujoco.mj_step(model, data)
         if i % 50 == 0:
             worst = max(worst, abs(data.qpos[idx.piston_qpos]

@@ -1,15 +1,16 @@
-"""The simulation loop: physics steps, sampled sensors, held valve command, sinks.
+"""The channel table: every quantity the loop records at each control sample.
 
-The loop owns timing.  The control period is a whole multiple of the physics
-step (checked).  At each sample t_k = k·T it reads the sensors, runs the
-reference generator and the controller exactly once, holds the valve command
-for the next T (zero-order hold, as on the rig's real-time computer), and
-pushes the driver's force (perpendicular to the lever, the scenario's value at
-the period's midpoint) onto ``pedal_pad``.  Every sample is recorded into arrays and handed
-to the injected sinks (MCAP writer, progress bar).
+:data:`CHANNELS` (name → SI unit) is the one list of channels: its order is the
+order of a result's arrays (``SimResult.channels``) and of the fields of the
+MCAP ``/sample`` message, whose schema :mod:`bbw_mj.logs.mcap` generates from
+it.  The loop (:mod:`bbw_mj.loop.simulate`) fills each sample as a dict keyed
+by channel name; :data:`row_of` takes it to a tuple in table order and
+:func:`check_sample` checks its names once per run.
 """
 
 from __future__ import annotations
+
+import operator
 
 #: Channels recorded at every control sample (name → unit).
 CHANNELS = {
@@ -48,5 +49,21 @@ CHANNELS = {
     "feel_phase": "1",              # +1 apply, −1 release, 0 stick
 }
 
+#: The channel names in table order.
+CHANNEL_NAMES = tuple(CHANNELS)
 
-_PHASE = {"apply": 1.0, "release": -1.0, "stick": 0.0}
+#: ``row_of(sample)``: the sample's values as a tuple in table order (by name).
+row_of = operator.itemgetter(*CHANNELS)
+
+#: Value of the ``feel_phase`` channel for each phase of the feel solution.
+FEEL_PHASE = {"apply": 1.0, "release": -1.0, "stick": 0.0}
+
+
+def check_sample(sample: dict) -> None:
+    """Raise ValueError unless ``sample`` has exactly the channels of the table, in its order."""
+    if tuple(sample) == CHANNEL_NAMES:
+        return
+    missing = [n for n in CHANNEL_NAMES if n not in sample]
+    extra = [n for n in sample if n not in CHANNELS]
+    raise ValueError(f"loop sample does not match CHANNELS: missing {missing}, extra {extra}"
+                     + ("" if missing or extra else ", order differs"))

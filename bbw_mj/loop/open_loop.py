@@ -1,6 +1,9 @@
-"""Open-loop runs of the rig or the bench: valve command and pad force as functions of time.
+"""Open-loop runs of the rig or the cylinder bench: :func:`run_open_loop`.
 
-Used for validation and the numerics study; the closed loop lives in :mod:`bbw_mj.sim`.
+The valve command and the pad force are given functions of time, evaluated at
+each physics step's midpoint; no sensors, no controller.  Used for validation
+(tests/test_plant.py) and the numerics study (:mod:`bbw_mj.studies.numerics`);
+the closed loop is :func:`bbw_mj.loop.simulate.simulate`.
 """
 
 from __future__ import annotations
@@ -12,7 +15,7 @@ import mujoco
 import numpy as np
 
 from bbw_mj.params.testbed import Testbed
-from bbw_mj.rig.accessor import RigIndex, apply_pad_force, loop_gap
+from bbw_mj.rig.accessor import Rig
 from bbw_mj.rig.plant import HydraulicCylinder, hydraulics_installed
 from bbw_mj.rig.spec import build_bench_spec, build_spec
 
@@ -68,7 +71,7 @@ def run_open_loop(testbed: Testbed, duration: float, valve: Callable[[float], fl
     model = spec.compile()
     data = mujoco.MjData(model)
     plant = HydraulicCylinder(model, testbed)
-    idx = None if bench else RigIndex.of(model)
+    rig = None if bench else Rig(model, data, testbed)
     n = int(round(duration / model.opt.timestep))
     m_rec = n // record_every + 1
     rec = {k: np.empty(m_rec) for k in ("time", "s_k", "v_k", "p1", "p2", "q1", "q2", "valve")}
@@ -76,11 +79,16 @@ def run_open_loop(testbed: Testbed, duration: float, valve: Callable[[float], fl
         rec["phi"] = np.empty(m_rec)
         rec["gap"] = np.empty(m_rec)
     qa, da, aa = plant.qpos_adr, plant.dof_adr, plant.act_adr
+    pedal_qpos = None if rig is None else rig.index.pedal_qpos
     with hydraulics_installed(plant, data=data):
-        mujoco.mj_resetDataKeyframe(model, data, model.key("rest").id)
-        if init is not None:
-            init(model, data, plant)
-        mujoco.mj_forward(model, data)
+        adjust = None if init is None else lambda: init(model, data, plant)
+        if rig is not None:
+            rig.reset_to_rest(adjust)
+        else:   # the bench: same keyframe name, no pedal
+            mujoco.mj_resetDataKeyframe(model, data, model.key("rest").id)
+            if adjust is not None:
+                adjust()
+            mujoco.mj_forward(model, data)
         j = 0
 
         def record():
@@ -92,9 +100,9 @@ def run_open_loop(testbed: Testbed, duration: float, valve: Callable[[float], fl
             rec["q1"][j] = plant.q1
             rec["q2"][j] = plant.q2
             rec["valve"][j] = plant.valve_opening
-            if idx is not None:
-                rec["phi"][j] = data.qpos[idx.pedal_qpos]
-                rec["gap"][j] = loop_gap(data, idx)
+            if rig is not None:
+                rec["phi"][j] = data.qpos[pedal_qpos]
+                rec["gap"][j] = rig.loop_gap()
 
         record()
         dt = model.opt.timestep
@@ -103,8 +111,8 @@ def run_open_loop(testbed: Testbed, duration: float, valve: Callable[[float], fl
             # step starting at t_s, free of floating-point jitter in data.time.
             t = (i - 0.5) * dt
             data.ctrl[plant.actuator_id] = valve(t)
-            if idx is not None and pad_force is not None:
-                apply_pad_force(model, data, idx, pad_force(t))
+            if rig is not None and pad_force is not None:
+                rig.apply_pad_force(pad_force(t))
             mujoco.mj_step(model, data)
             if i % record_every == 0:
                 j += 1

@@ -1,6 +1,6 @@
 """The numerics study behind the default integrator and physics steps (docs/numerics.md).
 
-Run ``python -m bbw_mj.numerics_study`` to regenerate the tables: for each
+Run ``python -m bbw_mj.studies.numerics`` to regenerate the tables: for each
 candidate step, the largest change of the piston position and of the chamber
 pressures when the step is halved, on three open-loop cases, and the cost per
 step; the same for the closed loop (fast-apply, feedback linearization, with
@@ -108,6 +108,7 @@ def open_loop_table(testbed, dt, at=(1e-3, 1e-2, 5e-2, 1e-1)):
 
 def integrator_cost(testbed, dt):
     """µs per step of the rig with the hydraulics, per integrator."""
+    from bbw_mj.rig.accessor import Rig
     from bbw_mj.rig.plant import HydraulicCylinder, hydraulics_installed
     from bbw_mj.rig.spec import build_spec
     out = {}
@@ -117,9 +118,10 @@ def integrator_cost(testbed, dt):
         model = spec.compile()
         data = mujoco.MjData(model)
         plant = HydraulicCylinder(model, testbed)
+        rig = Rig(model, data, testbed)
         with hydraulics_installed(plant):
-            mujoco.mj_resetDataKeyframe(model, data, 0)
-            data.ctrl[0] = 0.1
+            rig.reset_to_rest()
+            data.ctrl[plant.actuator_id] = 0.1
             n = 20000
             t0 = time.perf_counter()
             for _ in range(n):
