@@ -13,7 +13,7 @@ pressures to MuJoCo's semi-implicit Euler mechanics (viscous damping implicit):
   ≈3 µm per µs of step;
 * ``midpoint``: the same with the motion predicted to mid-step and the step's
   mean pressure: half the error, still first order;
-* ``staggered`` (the plant now, ``bbw_mj/plant.py``): force from the step's
+* ``staggered`` (the plant now, ``bbw_mj/rig/plant.py``): force from the step's
   starting pressures, trapezoidal pressures with the mid-step motion predicted
   from the last step's acceleration: velocities at half steps, pressures at
   whole steps, as in leapfrog.
@@ -36,6 +36,7 @@ from scipy_baseline import run_scipy  # noqa: E402
 from bbw_mj.feel.profile import load_feel_profile  # noqa: E402
 from bbw_mj.feel.reference import ReferenceGenerator  # noqa: E402
 from bbw_mj.loop.simulate import simulate  # noqa: E402
+from bbw_mj.loop.timing import substeps_per_period  # noqa: E402
 from bbw_mj.params.scenarios import BUILTIN  # noqa: E402
 from bbw_mj.params.testbed import load_testbed  # noqa: E402
 from bbw_mj.physics import hydraulics as hy  # noqa: E402
@@ -58,7 +59,7 @@ def run_split(duration: float, dt: float, variant: str, tb, period: float = 1e-4
     p1, p2 = hy.rest_pressures(cyl, fluid)
     s, vel, phi = float(kin.piston_position(0.0)), 0.0, 0.0
     a_prev, held = 0.0, 0.0
-    n_sub = int(round(period / dt))
+    n_sub = substeps_per_period(period, dt)
     E = fluid.bulk_modulus
 
     def hydraulic_and_pad_acceleration(p1, p2, phi, force):

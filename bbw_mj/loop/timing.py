@@ -1,31 +1,31 @@
-"""The simulation loop: physics steps, sampled sensors, held valve command, sinks.
+"""The loop's timing: the control period is a whole multiple of the physics step.
 
-The loop owns timing.  The control period is a whole multiple of the physics
-step (checked).  At each sample t_k = k·T it reads the sensors, runs the
-reference generator and the controller exactly once, holds the valve command
-for the next T (zero-order hold, as on the rig's real-time computer), and
-pushes the driver's force (perpendicular to the lever, the scenario's value at
-the period's midpoint) onto ``pedal_pad``.  Every sample is recorded into arrays and handed
-to the injected sinks (MCAP writer, progress bar).
+This is the one place the check lives.  :class:`LoopTiming` holds a checked
+(physics step, control period) pair and the number of physics steps per period;
+:func:`substeps_per_period` is the same check for callers that only need the
+count (a run or a study validating its settings before it simulates).
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from pathlib import Path
 
 from bbw_mj.errors import ParameterError
 
 
 @dataclass(frozen=True)
 class LoopTiming:
-    """Physics step and control period, s."""
+    """Physics step and control period, s; raises :class:`ParameterError` unless
+    both are positive and finite and the period is a whole multiple of the step."""
 
     physics_step: float
     control_period: float
 
     @property
     def substeps(self) -> int:
+        """Physics steps per control period."""
         return int(round(self.control_period / self.physics_step))
 
     def __post_init__(self) -> None:
@@ -38,3 +38,18 @@ class LoopTiming:
             raise ParameterError("control_period", self.control_period,
                                  f"a whole multiple of the physics step {self.physics_step:g} s",
                                  f"ratio {n:.6g} is not an integer")
+
+
+def substeps_per_period(control_period: float, physics_step: float, *,
+                        file: str | Path | None = None) -> int:
+    """Physics steps per control period (both in s), checked as by :class:`LoopTiming`.
+
+    Raises :class:`ParameterError` (naming ``file`` when given) unless both are
+    positive and finite and ``control_period`` is a whole multiple of ``physics_step``.
+    """
+    try:
+        return LoopTiming(physics_step, control_period).substeps
+    except ParameterError as err:
+        if file is None:
+            raise
+        raise err.with_context(file=file) from None
