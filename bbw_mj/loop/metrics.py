@@ -1,8 +1,9 @@
 """Figures of merit of a closed-loop run (SI units in every key's suffix).
 
-Computed online by :class:`MetricsSink` (a loop sink, constant memory), so a
-long run needs no arrays; :func:`compute_metrics` feeds a finished result's
-arrays through the same code.
+Computed online by :class:`MetricsSink` (a sink of :func:`bbw_mj.loop.simulate.simulate`,
+constant memory), so a long run needs no arrays; :func:`compute_metrics` and
+:func:`metrics_from_channels` feed a finished result's or a log's arrays through
+the same code; :func:`feel_force_residual` is eq. (1)'s residual per sample.
 """
 
 from __future__ import annotations
@@ -18,7 +19,7 @@ MIN_FEEL_SPEED = 1e-3
 
 
 class MetricsSink:
-    """Accumulates the metrics sample by sample (:class:`bbw_mj.sim.Sink`)."""
+    """Accumulates the metrics sample by sample (a :class:`bbw_mj.loop.simulate.Sink`)."""
 
     def __init__(self, profile=None):
         self.profile = profile

@@ -1,4 +1,6 @@
-"""Sensor models of the rig with optional, seeded imperfections."""
+"""The rig's sensors: :class:`Sensors` turns the true state into a
+:class:`~bbw_mj.signals.Measurement` with the seeded errors of a
+:class:`~bbw_mj.params.sensors.SensorConfig` (noise, quantization, clipping, delay)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,5 @@
-"""A testbed's key figures, as a list of (quantity, value, unit) rows."""
+"""A testbed's key figures as (quantity, value, unit) rows: :func:`testbed_summary`
+(geometry, cylinder, linkage over the travel; the compiled model's sizes and step if given)."""
 
 from __future__ import annotations
 
