@@ -3,10 +3,10 @@
 
   Frame: x forward (the driver's push), z up, y = hinge axes. SI units, radians.
   Values are the reference testbed of shared/reference-testbed.md;
-  bbw_mj.rig.spec.build_spec rebuilds every geometric and inertial number below
-  from a parameter file with MjSpec, so this file is the structure (names,
-  classes, tree) plus readable defaults.  The constraint softness lives only in
-  the default class "stiff" below and is not overwritten.
+  bbw_mj.rig.spec.build_spec rebuilds every geometric, inertial and friction
+  number below from a parameter file with MjSpec, so this file is the
+  structure (names, classes, tree) plus readable defaults.  The constraint
+  softness lives only in the default class "stiff" below and is not overwritten.
 
   The pedal hangs from hinge O (world origin); pushing turns it by phi > 0.
   The rod eye E sits on the lever at r1; the cylinder barrel swings about its

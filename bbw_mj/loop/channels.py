@@ -5,7 +5,7 @@ order of a result's arrays (``SimResult.channels``) and of the fields of the
 MCAP ``/sample`` message, whose schema :mod:`bbw_mj.logs.mcap` generates from
 it.  The loop (:mod:`bbw_mj.loop.simulate`) fills each sample as a dict keyed
 by channel name; :data:`row_of` takes it to a tuple in table order and
-:func:`check_sample` checks its names once per run.
+:func:`check_sample` checks its names and their order once per run.
 """
 
 from __future__ import annotations

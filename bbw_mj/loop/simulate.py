@@ -25,6 +25,7 @@ import numpy as np
 from bbw_mj.errors import ParameterError, SimulationDiverged
 from bbw_mj.feel.reference import ReferenceGenerator
 from bbw_mj.loop.channels import CHANNELS, FEEL_PHASE, check_sample, row_of
+from bbw_mj.loop.metrics import MetricsSink
 from bbw_mj.loop.timing import LoopTiming
 from bbw_mj.params.scenarios import Scenario
 from bbw_mj.params.sensors import SensorConfig
@@ -109,7 +110,6 @@ def simulate(testbed: Testbed, profile, scenario: Scenario, controller, *,
     dt = timing.physics_step
     r2 = testbed.geometry.r2
     A1, A2 = testbed.cylinder.A1, testbed.cylinder.A2
-    from bbw_mj.loop.metrics import MetricsSink
     metrics_sink = MetricsSink(profile)
     sinks = [metrics_sink, *sinks]
     # One row per sample, columns in CHANNELS order (split into arrays at the end).
