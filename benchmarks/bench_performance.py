@@ -36,7 +36,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from bbw_mj.feel.profile import load_feel_profile  # noqa: E402
 from bbw_mj.logs.mcap import McapSink  # noqa: E402
-from bbw_mj.loop.channels import CHANNELS
+from bbw_mj.loop.channels import CHANNELS  # noqa: E402
 from bbw_mj.loop.simulate import simulate  # noqa: E402
 from bbw_mj.params.scenarios import BUILTIN  # noqa: E402
 from bbw_mj.params.testbed import load_testbed  # noqa: E402
