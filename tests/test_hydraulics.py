@@ -176,3 +176,72 @@ def test_scalar_land_flows_equal_valve_flows(tb):
             got = hy.land_flows(fwd, back, p1, p2, v.flow_coefficient, v.p_transition,
                                 f.p_supply, f.p_tank)
             np.testing.assert_allclose(got, hy.valve_flows(x, p1, p2, v, f), rtol=1e-13, atol=1e-22)
+
+
+def test_step_constants_follow_the_step_signature(tb):
+    """step_constants fills hydraulic_step's leading parameters by name."""
+    import inspect
+    names = list(inspect.signature(hy.hydraulic_step).parameters)
+    coef = (0.1, 0.2, 0.3, 0.4, 0.5, 0.6)
+    consts = hy.step_constants(tb.cylinder, tb.valve, tb.fluid, tb.friction, 1e-5, 0.5, coef)
+    assert names[len(consts):] == ["p1", "p2", "x", "xd", "s", "v", "a", "u"]
+    got = dict(zip(names, consts))
+    c, v, f, fr = tb.cylinder, tb.valve, tb.fluid, tb.friction
+    assert got == {
+        "dt": 1e-5, "A1": c.A1, "A2": c.A2, "L": c.stroke, "L0": c.dead_length,
+        "k": v.flow_coefficient, "p_cr": v.p_transition, "underlap": v.underlap,
+        "p_supply": f.p_supply, "p_tank": f.p_tank, "p_floor": f.p_vapour,
+        "leak": fr.leakage, "theta": 0.5, "e_oil": f.bulk_modulus,
+        "air_fraction": f.air_fraction, "n_air": f.polytropic_exponent, "p_atm": f.p_atm,
+        "spool": 1.0, "a00": 0.1, "a01": 0.2, "a10": 0.3, "a11": 0.4, "b0": 0.5, "b1": 0.6}
+    ideal = hy.step_constants(c, v, f, fr, 1e-5, 0.5)
+    assert ideal[:17] == consts[:17] and ideal[17:] == (0.0,) * 7
+
+
+@pytest.mark.parametrize("air", [0.0, 0.02])
+def test_hydraulic_step_solves_the_reference_equations(tb, air):
+    """One step of hydraulic_step against eqs. (2), (6), (7) in their reference forms."""
+    tb2 = tb.replace(**{"fluid.air_fraction": air, "valve.underlap": 0.01,
+                        "friction.leakage": 2e-12})
+    c, v, f, fr = tb2.cylinder, tb2.valve, tb2.fluid, tb2.friction
+    dt = 1e-5
+    consts = hy.step_constants(c, v, f, fr, dt, 0.5)
+    rng = np.random.default_rng(7)
+    for _ in range(200):
+        p1, p2 = rng.uniform(2e5, 95e5, 2)
+        s, vel, acc = rng.uniform(0.002, 0.053), rng.uniform(-0.1, 0.1), rng.uniform(-50, 50)
+        u = rng.uniform(-1.3, 1.3)
+        dp1, dp2, dx, dxd, force, q1, q2, q_leak, opening, cav = hy.hydraulic_step(
+            *consts, p1, p2, 0.7, 3.0, s, vel, acc, u)
+        assert dx == dxd == 0.0 and opening == min(max(u, -1.0), 1.0) and not cav
+        assert force == hy.piston_force(p1, p2, c)
+        p1n, p2n = p1 + dt * dp1, p2 + dt * dp2
+        vm = vel + dt * acc                      # mid-step motion
+        sm = s + 0.5 * dt * vm
+        # Trapezoidal rule on eq. (6), E at the step's start; each chamber is solved
+        # with the other one's pressure at the step's start (leakage term).
+        def rates(pa, pb, sm=sm, vm=vm, x=opening):
+            return hy.pressure_rates(sm, vm, pa, pb, *hy.valve_flows(x, pa, pb, v, f), c, f, fr)
+        e1, e2 = hy.bulk_modulus(p1, f), hy.bulk_modulus(p2, f)
+        want1 = 0.5 * (rates(p1, p2)[0] + rates(p1n, p2)[0] * e1 / hy.bulk_modulus(p1n, f))
+        want2 = 0.5 * (rates(p1, p2)[1] + rates(p1, p2n)[1] * e2 / hy.bulk_modulus(p2n, f))
+        assert dp1 == pytest.approx(want1, rel=1e-6, abs=1e3)
+        assert dp2 == pytest.approx(want2, rel=1e-6, abs=1e3)
+        qa, qb = hy.valve_flows(opening, p1, p2, v, f), hy.valve_flows(opening, p1n, p2n, v, f)
+        assert q1 == pytest.approx(0.5 * (qa[0] + qb[0]), rel=1e-12, abs=1e-20)
+        assert q2 == pytest.approx(0.5 * (qa[1] + qb[1]), rel=1e-12, abs=1e-20)
+        assert q_leak == pytest.approx(0.5 * (hy.leakage_flow(p1, p2, fr)
+                                              + hy.leakage_flow(p1n, p2n, fr)), rel=1e-12)
+
+
+def test_hydraulic_step_spool_and_cavitation(tb):
+    """With the spool the lands open at its new position; a drained chamber counts."""
+    c, v, f, fr = tb.cylinder, tb.valve, tb.fluid, tb.friction
+    coef = (0.9, 1e-5, -300.0, 0.8, 0.1, 300.0)
+    consts = hy.step_constants(c, v, f, fr, 1e-5, 0.5, coef)
+    out = hy.hydraulic_step(*consts, 40e5, 30e5, 0.2, 5.0, 0.04, 0.0, 0.0, 2.0)
+    xn, xdn = hy.spool_step(0.2, 5.0, 1.0, *coef)
+    assert out[8] == xn and out[2] == (xn - 0.2) / 1e-5 and out[3] == (xdn - 5.0) / 1e-5
+    # Chamber 1 nearly empty, piston pulling out fast: it sits at the floor.
+    out = hy.hydraulic_step(*consts, 2e3, 30e5, 0.0, 0.0, 0.04, 5.0, 0.0, 0.0)
+    assert out[9] and 2e3 + 1e-5 * out[0] == pytest.approx(f.p_vapour, rel=1e-9)

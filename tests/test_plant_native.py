@@ -40,3 +40,27 @@ def test_native_not_used_for_air_or_two_plants(reference_testbed):
     tb_air = reference_testbed.replace(**{"fluid.air_fraction": 0.01})
     assert not plant_native.supports(HydraulicCylinder(build_model(tb_air), tb_air))
     assert plant_native.supports(HydraulicCylinder(build_model(reference_testbed), reference_testbed))
+
+
+@pytest.mark.parametrize("air", [0.0, 0.02])
+@pytest.mark.parametrize("spool", [False, True])
+def test_compiled_step_equals_python_step(reference_testbed, air, spool):
+    """The jitted hydraulic_step is the Python one, bit for bit (entrained air included,
+    which only the Python callbacks use today)."""
+    from bbw_mj.physics import hydraulics as hy
+    tb = reference_testbed.replace(**{"fluid.air_fraction": air, "valve.underlap": 0.01,
+                                      "friction.leakage": 1e-12})
+    coef = (0.95, 9e-6, -800.0, 0.9, 0.05, 800.0) if spool else None
+    consts = hy.step_constants(tb.cylinder, tb.valve, tb.fluid, tb.friction, 1e-5, 0.5, coef)
+    assert len(consts) == plant_native.N_CONSTANTS
+    rng = np.random.default_rng(11)
+    cavitated = 0
+    for _ in range(500):
+        state = (*rng.uniform(-1e5, 150e5, 2), *rng.uniform(-1.2, 1.2, 2),
+                 rng.uniform(0.0, 0.055), rng.uniform(-1.0, 1.0), rng.uniform(-1e3, 1e3),
+                 rng.uniform(-1.5, 1.5))
+        want = hy.hydraulic_step(*consts, *state)
+        got = plant_native._step(*consts, *state)
+        assert np.array_equal(np.array(got[:9]), np.array(want[:9])) and got[9] == want[9]
+        cavitated += want[9]
+    assert cavitated > 0

@@ -1,8 +1,12 @@
-"""Pure hydraulic equations of the testbed (no mujoco import): eqs. (3)–(7).
+"""Hydraulic equations of the testbed, eqs. (2)–(7) of the paper (no MuJoCo, no I/O).
 
-Every function works on floats (fast, for the per-step plant and controller)
-and on numpy arrays (for analysis), using only arithmetic operators.  SI units:
-Pa, m, m², m³, m³/s, N.
+Most functions work on floats and numpy arrays alike (arithmetic operators
+only).  :func:`hydraulic_step` is the plant's whole update over one physics
+step, in plain floats (with the scalar-only :func:`spool_step`,
+:func:`land_flows` and :func:`implicit_chamber_pressure`):
+:mod:`bbw_mj.rig.plant` calls it directly and :mod:`bbw_mj.rig.plant_native`
+compiles the same source with numba.
+SI units: Pa, m, m², m³, m³/s, N.
 
 Corrected forms used (docs/hydraulics.md):
 
@@ -14,6 +18,8 @@ Corrected forms used (docs/hydraulics.md):
 * the valve is written as four lands with an optional underlap u:
   openings P→A = (U + u)⁺, A→T = (u − U)⁺, P→B = (u − U)⁺, B→T = (U + u)⁺;
   u = 0 gives eq. (7) exactly.
+* eq. (6) with internal leakage Q_L = C_L·(p1 − p2) and an optional
+  pressure-dependent bulk modulus E(p) = 1/β(p) (entrained air).
 """
 
 from __future__ import annotations
@@ -74,18 +80,27 @@ def chamber_volumes(s_k, cyl: Cylinder):
 
 
 def bulk_modulus(p, fluid: Fluid):
-    """Effective bulk modulus at pressure p, Pa.
+    """Effective bulk modulus E(p) = 1/β at pressure p, Pa (eqs. 4–6).
 
-    With entrained air fraction a at p_atm (polytropic exponent n), per unit
-    liquid volume: 1/E = 1/E_oil + a·(p_atm/p)^(1/n)/(n·p).  a = 0 gives the
-    paper's constant 1/β.
+    ``fluid.air_fraction`` = 0 gives the paper's constant 1/β; otherwise
+    :func:`entrained_air_modulus` with p floored at ``p_vapour`` + 1 Pa.
     """
     if fluid.air_fraction == 0.0:
         return fluid.bulk_modulus + 0.0 * p
-    n = fluid.polytropic_exponent
-    p = np.maximum(p, fluid.p_vapour + 1.0) if isinstance(p, np.ndarray) else max(p, fluid.p_vapour + 1.0)
-    air = fluid.air_fraction * (fluid.p_atm / p) ** (1.0 / n) / (n * p)
-    return 1.0 / (1.0 / fluid.bulk_modulus + air)
+    lo = fluid.p_vapour + 1.0
+    p = np.maximum(p, lo) if isinstance(p, np.ndarray) else (lo if lo > p else p)
+    return entrained_air_modulus(p, fluid.bulk_modulus, fluid.air_fraction,
+                                 fluid.polytropic_exponent, fluid.p_atm)
+
+
+def entrained_air_modulus(p, e_oil, air_fraction, n, p_atm):
+    """Bulk modulus of oil with entrained air at pressure p > 0, Pa.
+
+    Air fraction a at p_atm, polytropic exponent n, per unit liquid volume:
+    1/E = 1/E_oil + a·(p_atm/p)^(1/n)/(n·p).  Floats or arrays.
+    """
+    air = air_fraction * (p_atm / p) ** (1.0 / n) / (n * p)
+    return 1.0 / (1.0 / e_oil + air)
 
 
 def leakage_flow(p1, p2, friction: SealFriction):
@@ -156,7 +171,7 @@ def spool_step(x, xd, u, a00, a01, a10, a11, b0, b1):
     """One exact zero-order-hold step of the spool (position x, rate ẋ) under command u.
 
     (a.., b..) is the discretized ẍ + 2ζω·ẋ + ω²·x = ω²·u; the spool stops at ±1.
-    Scalar floats (shared by the Python and the compiled plant callbacks).
+    Scalar floats (part of :func:`hydraulic_step`).
     """
     xn = a00 * x + a01 * xd + b0 * u
     xdn = a10 * x + a11 * xd + b1 * u
@@ -169,8 +184,8 @@ def spool_step(x, xd, u, a00, a01, a10, a11, b0, b1):
 def land_flows(fwd, back, p1, p2, k, p_cr, p_supply, p_tank):
     """(Q1, Q2), m³/s, for land openings fwd = P→A = B→T and back = A→T = P→B.
 
-    The scalar form of :func:`valve_flows` with the orifice inlined (shared by the
-    Python and the compiled plant callbacks, so both round identically).
+    The scalar form of :func:`valve_flows` (eq. 7, corrected) with the orifice
+    inlined; scalar floats (part of :func:`hydraulic_step`).
     """
     pc2 = p_cr * p_cr
     y = p_supply - p1
@@ -199,9 +214,9 @@ def implicit_chamber_pressure(p, dt, gain, k, p_cr, open_in, open_out, p_supply,
     oil column's stiff orifice time constant (a few µs when a chamber nears
     supply or tank pressure) never limits the step.
 
-    This runs twice per physics step, so :func:`chamber_inflow` and
-    :func:`chamber_inflow_slope` are inlined here (scalar floats only);
-    ``tests/test_hydraulics.py`` checks the two agree.
+    This runs twice per physics step (:func:`hydraulic_step`), so
+    :func:`chamber_inflow` and :func:`chamber_inflow_slope` are inlined here
+    (scalar floats only); ``tests/test_hydraulics.py`` checks the two agree.
     """
     c = dt * gain
     pc2 = p_cr * p_cr
@@ -249,3 +264,90 @@ def implicit_chamber_pressure(p, dt, gain, k, p_cr, open_in, open_out, p_supply,
         if done:
             break
     return x if x > p_floor else p_floor
+
+
+def hydraulic_step(dt, A1, A2, L, L0, k, p_cr, underlap, p_supply, p_tank, p_floor, leak,
+                   theta, e_oil, air_fraction, n_air, p_atm,
+                   spool, a00, a01, a10, a11, b0, b1,
+                   p1, p2, x, xd, s, v, a, u):
+    """The hydraulic plant over one physics step dt: eqs. (2), (6), (7).
+
+    Arguments: the constants, as :func:`step_constants` builds them (bind them
+    once, e.g. with ``functools.partial``); then the state at the step's start:
+    chamber pressures p1, p2 (Pa), spool position x and rate xd (used if
+    ``spool``), piston position s (m), MuJoCo's half-step velocity v (m/s), the
+    last step's acceleration a (m/s²) and the valve command u (clipped to ±1).
+
+    Staggered (leapfrog) coupling, docs/numerics.md: the force is that of the
+    pressures at the step's start; the pressures advance with the motion at
+    mid-step, velocity v + dt·a and position s + dt/2·(v + dt·a).  The spool
+    steps first (:func:`spool_step`) and its new position opens the lands.
+    Each chamber pressure then takes one θ-step of eq. (6)
+    (:func:`implicit_chamber_pressure`; θ = ½ is the trapezoidal rule) with E
+    and the other chamber's pressure (leakage) at the step's start, floored at
+    p_floor.  E is ``e_oil`` if ``air_fraction`` is 0, else
+    :func:`entrained_air_modulus` at max(p, p_floor + 1 Pa).
+
+    Returns ``(dp1, dp2, dx, dxd, force, q1, q2, q_leak, opening, cavitated)``:
+    the rates (new − old)/dt, on which an Euler update lands exactly on the new
+    state (dx = dxd = 0 without spool); the force p1·A1 − p2·A2 of eq. (2), N;
+    the valve flows into the chambers and the leakage 1 → 2 as means of the
+    step's two ends (the trapezoidal count, m³/s); the land opening (spool
+    position or clipped command); whether a chamber ended at the floor.
+    Plain floats and branches only: numba compiles this source unchanged.
+    """
+    # Staggered coupling: motion at mid-step.
+    vel = v + dt * a
+    s = s + 0.5 * dt * vel
+    u = 1.0 if u > 1.0 else (-1.0 if u < -1.0 else u)
+    if spool:
+        xn, xdn = spool_step(x, xd, u, a00, a01, a10, a11, b0, b1)
+        dx = (xn - x) / dt
+        dxd = (xdn - xd) / dt
+        opening = xn
+    else:
+        dx = dxd = 0.0
+        opening = u
+    # Land openings P→A = B→T and A→T = P→B, eq. (7) with underlap.
+    fwd = opening + underlap
+    fwd = fwd if fwd > 0.0 else 0.0
+    back = underlap - opening
+    back = back if back > 0.0 else 0.0
+    # Chamber volumes and bulk modulus, eq. (6).
+    v1 = A1 * (L0 + s)
+    v2 = A2 * (L + L0 - s)
+    if air_fraction == 0.0:
+        e1 = e2 = e_oil
+    else:
+        lo = p_floor + 1.0
+        e1 = entrained_air_modulus(lo if lo > p1 else p1, e_oil, air_fraction, n_air, p_atm)
+        e2 = entrained_air_modulus(lo if lo > p2 else p2, e_oil, air_fraction, n_air, p_atm)
+    # ṗ1 = E/V1·(Q1 − Q_L − A1·ṡ_k), ṗ2 = E/V2·(Q2 + Q_L + A2·ṡ_k), one θ-step each.
+    p1n = implicit_chamber_pressure(p1, dt, e1 / v1, k, p_cr, fwd, back, p_supply, p_tank,
+                                    leak, leak * p2 - A1 * vel, p_floor, 1e-6, 40, theta)
+    p2n = implicit_chamber_pressure(p2, dt, e2 / v2, k, p_cr, back, fwd, p_supply, p_tank,
+                                    leak, leak * p1 + A2 * vel, p_floor, 1e-6, 40, theta)
+    cavitated = p1n <= p_floor or p2n <= p_floor
+    # The step's flows as the trapezoidal rule counts them (volume balance).
+    q1a, q2a = land_flows(fwd, back, p1, p2, k, p_cr, p_supply, p_tank)
+    q1b, q2b = land_flows(fwd, back, p1n, p2n, k, p_cr, p_supply, p_tank)
+    return ((p1n - p1) / dt, (p2n - p2) / dt, dx, dxd,
+            p1 * A1 - p2 * A2,
+            0.5 * (q1a + q1b), 0.5 * (q2a + q2b), leak * 0.5 * (p1 + p1n - p2 - p2n),
+            opening, cavitated)
+
+
+def step_constants(cyl: Cylinder, valve: Valve, fluid: Fluid, friction: SealFriction,
+                   dt: float, theta: float, spool_coef=None) -> tuple:
+    """The constant (leading) arguments of :func:`hydraulic_step`, in its order.
+
+    ``spool_coef`` = (a00, a01, a10, a11, b0, b1) of the spool's exact
+    discretization, or None for the ideal valve (spool = 0.0).  Floats only.
+    """
+    spool = (1.0, *spool_coef) if spool_coef is not None else (0.0,) * 7
+    return tuple(float(c) for c in (
+        dt, cyl.A1, cyl.A2, cyl.stroke, cyl.dead_length,
+        valve.flow_coefficient, valve.p_transition, valve.underlap,
+        fluid.p_supply, fluid.p_tank, fluid.p_vapour, friction.leakage,
+        theta, fluid.bulk_modulus, fluid.air_fraction, fluid.polytropic_exponent, fluid.p_atm,
+        *spool))

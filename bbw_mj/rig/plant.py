@@ -1,26 +1,27 @@
 """The MuJoCo adapter: chamber pressures as activation states of actuator ``cylinder``.
 
-The coupling is staggered, as leapfrog (docs/numerics.md): MuJoCo's velocities
-live at half steps, the pressures at whole steps.  ``mjcb_act_bias`` returns the
-force p1·A1 − p2·A2 of the pressures at the start of the step, which MuJoCo's
-velocity update uses; ``mjcb_act_dyn`` advances the pressures (and the spool, if
-modelled) over the step with the pure equations of :mod:`bbw_mj.hydraulics`:
-eq. (6) by the trapezoidal rule, solved implicitly (stiff orifice), driven by
-the motion at mid-step — the velocity MuJoCo is about to reach, predicted with
-the last step's acceleration, and the position half a step on.  It writes
-``act_dot = (p' − p)/dt``, so MuJoCo's Euler update of the activations lands
-exactly on p'.  Valid for the Euler and implicit(fast) integrators, whose
-activation update is Euler; RK4 is refused.
+Activations p1, p2 (and the spool position and rate, with
+``valve.spool_dynamics``) of the actuator hold the hydraulic state.  Each
+physics step, ``mjcb_act_dyn`` calls :func:`bbw_mj.physics.hydraulics.hydraulic_step`
+(eqs. (6), (7): the staggered coupling, the spool, the trapezoidal chamber
+pressures, the flows, docs/numerics.md) and writes its rates to ``act_dot``,
+so MuJoCo's Euler update of the activations lands exactly on the new state;
+``mjcb_act_bias`` returns the step's force p1·A1 − p2·A2 of eq. (2), from the
+pressures at the step's start.  Valid for the Euler and implicit(fast)
+integrators, whose activation update is Euler; RK4 is refused.
 
 MuJoCo callbacks are process-global: :func:`hydraulics_installed` registers
-plants per model and restores the previous callbacks on exit.  Compile models
-*before* entering it: MuJoCo's compiler runs the pipeline once, and the
-bindings raise "Python exception raised" if a Python callback is installed.
+plants per model and restores the previous callbacks on exit; with one plant
+and its data it installs the compiled callbacks of :mod:`bbw_mj.rig.plant_native`
+instead.  Compile models *before* entering it: MuJoCo's compiler runs the
+pipeline once, and the bindings raise "Python exception raised" if a Python
+callback is installed.
 """
 
 from __future__ import annotations
 
 import contextlib
+import functools
 import math
 import os
 from typing import Iterator
@@ -31,14 +32,9 @@ import scipy.linalg
 
 from bbw_mj.errors import BbwError
 from bbw_mj.params.testbed import Testbed
-from bbw_mj.physics.hydraulics import (
-    bulk_modulus,
-    implicit_chamber_pressure,
-    land_flows,
-    spool_step,
-)
+from bbw_mj.physics.hydraulics import hydraulic_step, step_constants
 
-#: θ of the chamber pressure step (:func:`bbw_mj.hydraulics.implicit_chamber_pressure`):
+#: θ of the chamber pressure step (:func:`bbw_mj.physics.hydraulics.implicit_chamber_pressure`):
 #: ½, the trapezoidal rule (docs/numerics.md).
 THETA = 0.5
 
@@ -88,8 +84,14 @@ class HydraulicCylinder:
             e = scipy.linalg.expm(a * self.dt)   # exact zero-order-hold discretization
             #: (a00, a01, a10, a11, b0, b1) of the exact discretization
             self._spool_coef = (*e[:2, :2].ravel().tolist(), *e[:2, 2].tolist())
+        #: The constant arguments of :func:`hydraulic_step` (plant_native copies them).
+        self._step_constants = step_constants(
+            testbed.cylinder, testbed.valve, testbed.fluid, testbed.friction, self.dt,
+            self.theta, self._spool_coef if spool else None)
+        self._step = functools.partial(hydraulic_step, *self._step_constants)
 
     def _cache_constants(self, tb: Testbed) -> None:
+        """Copies of the testbed's values, for readers (the step uses ``_step_constants``)."""
         c, f, v, fr = tb.cylinder, tb.fluid, tb.valve, tb.friction
         self.A1, self.A2 = c.A1, c.A2
         self.L, self.L0 = c.stroke, c.dead_length
@@ -111,62 +113,26 @@ class HydraulicCylinder:
         self._qpos, self._qvel, self._qacc, self._ctrl = d.qpos, d.qvel, d.qacc, d.ctrl
 
     def act_dyn(self, m, d, i) -> float:
-        """Advance p1, p2 (and the spool) by one step; write act_dot."""
+        """Advance p1, p2 (and the spool) by one step: write act_dot, keep the step's values."""
         if d is not self._data:
             self._bind(d)
         a = self.act_adr
-        dt = self.dt
         act = self._act
+        spool = self.act_num == 4
+        (dp1, dp2, dx, dxd, self._force, self._q1, self._q2, self._q_leak,
+         self._valve_opening, cavitated) = self._step(
+            act.item(a), act.item(a + 1),
+            act.item(a + 2) if spool else 0.0, act.item(a + 3) if spool else 0.0,
+            self._qpos.item(self.qpos_adr), self._qvel.item(self.dof_adr),
+            self._qacc.item(self.dof_adr), self._ctrl.item(self.actuator_id))
         act_dot = self._act_dot
-        p1 = act.item(a)
-        p2 = act.item(a + 1)
-        # Staggered (leapfrog) coupling: this step's force comes from the pressures
-        # at its start (act_bias), and the pressures advance with the motion at
-        # mid-step: the velocity MuJoCo is about to reach, predicted with the last
-        # step's acceleration (MuJoCo's velocities live at half steps), and the
-        # position half a step on.  Second order with the trapezoidal pressure step.
-        vel = self._qvel.item(self.dof_adr) + dt * self._qacc.item(self.dof_adr)
-        s = self._qpos.item(self.qpos_adr) + 0.5 * dt * vel
-        u = self._ctrl.item(self.actuator_id)
-        u = 1.0 if u > 1.0 else (-1.0 if u < -1.0 else u)
-        if self.act_num == 4:
-            x, xd = act.item(a + 2), act.item(a + 3)
-            xn, xdn = spool_step(x, xd, u, *self._spool_coef)
-            act_dot[a + 2] = (xn - x) / dt
-            act_dot[a + 3] = (xdn - xd) / dt
-            x_open = xn
-        else:
-            x_open = u
-        ul = self.underlap
-        fwd = x_open + ul
-        fwd = fwd if fwd > 0.0 else 0.0
-        back = ul - x_open
-        back = back if back > 0.0 else 0.0
-        A1, A2 = self.A1, self.A2
-        v1 = A1 * (self.L0 + s)
-        v2 = A2 * (self.L + self.L0 - s)
-        if self.constant_modulus:
-            e1 = e2 = self.fluid.bulk_modulus
-        else:
-            e1 = bulk_modulus(p1, self.fluid)
-            e2 = bulk_modulus(p2, self.fluid)
-        k, pc, ps, pt, leak, floor = (self.k, self.p_cr, self.p_supply, self.p_tank,
-                                      self.leak, self.p_floor)
-        p1n = implicit_chamber_pressure(p1, dt, e1 / v1, k, pc, fwd, back, ps, pt, leak,
-                                        leak * p2 - A1 * vel, floor, 1e-6, 40, self.theta)
-        p2n = implicit_chamber_pressure(p2, dt, e2 / v2, k, pc, back, fwd, ps, pt, leak,
-                                        leak * p1 + A2 * vel, floor, 1e-6, 40, self.theta)
-        if p1n <= floor or p2n <= floor:
+        act_dot[a] = dp1
+        act_dot[a + 1] = dp2
+        if spool:
+            act_dot[a + 2] = dx
+            act_dot[a + 3] = dxd
+        if cavitated:
             self._cavitation_steps += 1
-        act_dot[a] = (p1n - p1) / dt
-        act_dot[a + 1] = (p2n - p2) / dt
-        # The step's flows as the trapezoidal rule counts them (volume balance).
-        q1a, q2a = land_flows(fwd, back, p1, p2, k, pc, ps, pt)
-        q1b, q2b = land_flows(fwd, back, p1n, p2n, k, pc, ps, pt)
-        self._q1, self._q2 = 0.5 * (q1a + q1b), 0.5 * (q2a + q2b)
-        self._q_leak = leak * 0.5 * (p1 + p1n - p2 - p2n)
-        self._valve_opening = x_open
-        self._force = p1 * A1 - p2 * A2
         return 0.0
 
     def act_bias(self, m, d, i) -> float:
@@ -252,8 +218,8 @@ def hydraulics_installed(*plants: HydraulicCylinder, data=None) -> Iterator[None
     """Install the hydraulic callbacks for ``plants``; restore the previous ones on exit.
 
     With one plant and its ``data`` given, and numba importable, the compiled
-    callbacks of :mod:`bbw_mj.plant_native` run (same equations, bit-identical
-    results, ~3× faster; ``BBW_MJ_NATIVE=0`` disables them).  Otherwise nested
+    callbacks of :mod:`bbw_mj.rig.plant_native` run (the same step function,
+    bit-identical results, ~3× faster; ``BBW_MJ_NATIVE=0`` disables them).  Otherwise nested
     and concurrent uses (several models in one process) share one pair of
     dispatching Python callbacks; a model without a registered plant falls
     through to whatever callbacks were installed before.

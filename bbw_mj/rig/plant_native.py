@@ -1,11 +1,12 @@
-"""Compiled (numba) hydraulic callbacks: the same update as :mod:`bbw_mj.plant`, in C speed.
+"""Compiled (numba) hydraulic callbacks: :mod:`bbw_mj.rig.plant`'s update at C speed.
 
-The plant's per-step update is the hot path: in Python it costs ~6 µs per
-physics step against ~3 µs for MuJoCo's own step.  Here the identical
-equations (:func:`bbw_mj.hydraulics.implicit_chamber_pressure`, jitted) run in
-``numba.cfunc`` callbacks that MuJoCo calls directly.  The addresses of the
-MjData arrays they touch are compiled in as constants, so a pair of callbacks
-serves exactly one (model, data) pair; :func:`bbw_mj.plant.hydraulics_installed`
+The plant's per-step update is the hot path: in Python it costs about three
+times MuJoCo's own step.  Here the same function,
+:func:`bbw_mj.physics.hydraulics.hydraulic_step` (eqs. (2), (6), (7)), compiled
+with ``numba.njit``, runs inside ``numba.cfunc`` callbacks that MuJoCo calls
+directly, so the two paths give bit-identical runs.  The addresses of the MjData
+arrays the callbacks touch sit in tables at fixed addresses, so one (model,
+data) pair is served at a time; :func:`bbw_mj.rig.plant.hydraulics_installed`
 uses them when one plant runs alone and numba is installed, and the Python
 callbacks otherwise (two models at once, entrained air).  numba is optional
 (``pip install bbw-mj[fast]``).
@@ -19,14 +20,17 @@ try:
     import numba
     from numba import types
     from numba.core import cgutils
-    from numba.extending import intrinsic
+    from numba.extending import intrinsic, register_jitable
 except ImportError:  # pragma: no cover - exercised where numba is absent
     numba = None
 
-from bbw_mj.physics.hydraulics import implicit_chamber_pressure, land_flows, spool_step
+from bbw_mj.physics import hydraulics
 
 #: Layout of the state vector shared with Python: force, q1, q2, q_leak, opening, cavitation.
 STATE_FIELDS = ("force", "q1", "q2", "q_leak", "valve_opening", "cavitation_steps")
+
+#: Number of constant arguments of hydraulic_step (hydraulics.step_constants).
+N_CONSTANTS = 24
 
 if numba is not None:
     @intrinsic
@@ -38,9 +42,13 @@ if numba is not None:
             return builder.inttoptr(args[0], cgutils.voidptr_t)
         return sig, codegen
 
-    _implicit = numba.njit(cache=True)(implicit_chamber_pressure)
-    _spool = numba.njit(cache=True)(spool_step)
-    _flows = numba.njit(cache=True)(land_flows)
+    # hydraulic_step calls these as plain module globals: let numba compile them
+    # where jitted code calls them (the Python functions stay as they are).
+    for _helper in (hydraulics.spool_step, hydraulics.land_flows,
+                    hydraulics.implicit_chamber_pressure, hydraulics.entrained_air_modulus):
+        register_jitable(_helper)
+    del _helper
+    _step = numba.njit(cache=True)(hydraulics.hydraulic_step)
     _SIG = types.float64(types.voidptr, types.voidptr, types.int32)
 
 
@@ -49,18 +57,17 @@ def available() -> bool:
 
 
 def supports(plant) -> bool:
-    """The compiled path covers constant bulk modulus (the default) with or without spool."""
+    """The compiled path serves constant bulk modulus (the default), with or without spool."""
     return numba is not None and plant.constant_modulus
 
 
-# One table of pointers and one of parameters at fixed addresses: the callbacks are
-# compiled once per process against them, and binding a (plant, data) pair just
-# fills the tables.  Hence one native plant at a time (the Python path serves the rest).
+# One table of pointers, one of integers and one of the step's constants, at fixed
+# addresses: the callbacks are compiled once per process against them, and binding a
+# (plant, data) pair just fills the tables.  Hence one native plant at a time (the
+# Python path serves the rest).
 _PTRS = np.zeros(7, dtype=np.uint64)      # act, act_dot, qpos, qvel, ctrl, state, qacc
 _INTS = np.zeros(10, dtype=np.int64)      # na, nq, nv, nu, aid, act_adr, qpos_adr, dof_adr, spool
-_PARAMS = np.zeros(24)                    # dt, A1, A2, L, L0, k, p_cr, p_S, p_0, leak, floor,
-#                                           underlap, E, spool a00 a01 a10 a11 b0 b1, θ
-_STATE = np.zeros(len(STATE_FIELDS))
+_PARAMS = np.zeros(N_CONSTANTS)           # plant._step_constants
 _compiled = None
 _bound = None
 
@@ -77,7 +84,7 @@ def _compile():
         if i != ints[4]:
             return 0.0
         ptrs = numba.carray(_as_pointer(PTRS), (7,), np.uint64)
-        par = numba.carray(_as_pointer(PARAMS), (24,), np.float64)
+        c = numba.carray(_as_pointer(PARAMS), (N_CONSTANTS,), np.float64)
         act = numba.carray(_as_pointer(ptrs[0]), (ints[0],), np.float64)
         act_dot = numba.carray(_as_pointer(ptrs[1]), (ints[0],), np.float64)
         qpos = numba.carray(_as_pointer(ptrs[2]), (ints[1],), np.float64)
@@ -86,45 +93,27 @@ def _compile():
         st = numba.carray(_as_pointer(ptrs[5]), (6,), np.float64)
         qacc = numba.carray(_as_pointer(ptrs[6]), (ints[2],), np.float64)
         A = ints[5]
-        dt, A1, A2, L, L0 = par[0], par[1], par[2], par[3], par[4]
-        k, pc, ps, pt, leak, floor, ul, E, theta = (par[5], par[6], par[7], par[8], par[9],
-                                                    par[10], par[11], par[12], par[19])
-        p1 = act[A]
-        p2 = act[A + 1]
-        vel = qvel[ints[7]] + dt * qacc[ints[7]]        # mid-step motion (plant.py)
-        s = qpos[ints[6]] + 0.5 * dt * vel
-        u = ctrl[ints[4]]
-        u = 1.0 if u > 1.0 else (-1.0 if u < -1.0 else u)
-        if ints[8]:
-            x = act[A + 2]
-            xd = act[A + 3]
-            xn, xdn = _spool(x, xd, u, par[13], par[14], par[15], par[16], par[17], par[18])
-            act_dot[A + 2] = (xn - x) / dt
-            act_dot[A + 3] = (xdn - xd) / dt
-            x_open = xn
-        else:
-            x_open = u
-        fwd = x_open + ul
-        fwd = fwd if fwd > 0.0 else 0.0
-        back = ul - x_open
-        back = back if back > 0.0 else 0.0
-        v1 = A1 * (L0 + s)
-        v2 = A2 * (L + L0 - s)
-        p1n = _implicit(p1, dt, E / v1, k, pc, fwd, back, ps, pt, leak, leak * p2 - A1 * vel,
-                        floor, 1e-6, 40, theta)
-        p2n = _implicit(p2, dt, E / v2, k, pc, back, fwd, ps, pt, leak, leak * p1 + A2 * vel,
-                        floor, 1e-6, 40, theta)
-        if p1n <= floor or p2n <= floor:
+        spool = ints[8] != 0
+        x = act[A + 2] if spool else 0.0
+        xd = act[A + 3] if spool else 0.0
+        (dp1, dp2, dx, dxd, force, q1, q2, q_leak, opening, cavitated) = _step(
+            c[0], c[1], c[2], c[3], c[4], c[5], c[6], c[7], c[8], c[9], c[10], c[11],
+            c[12], c[13], c[14], c[15], c[16], c[17], c[18], c[19], c[20], c[21], c[22],
+            c[23],
+            act[A], act[A + 1], x, xd, qpos[ints[6]], qvel[ints[7]], qacc[ints[7]],
+            ctrl[ints[4]])
+        act_dot[A] = dp1
+        act_dot[A + 1] = dp2
+        if spool:
+            act_dot[A + 2] = dx
+            act_dot[A + 3] = dxd
+        if cavitated:
             st[5] += 1.0
-        act_dot[A] = (p1n - p1) / dt
-        act_dot[A + 1] = (p2n - p2) / dt
-        q1a, q2a = _flows(fwd, back, p1, p2, k, pc, ps, pt)
-        q1b, q2b = _flows(fwd, back, p1n, p2n, k, pc, ps, pt)
-        st[0] = p1 * A1 - p2 * A2
-        st[1] = 0.5 * (q1a + q1b)
-        st[2] = 0.5 * (q2a + q2b)
-        st[3] = leak * 0.5 * (p1 + p1n - p2 - p2n)
-        st[4] = x_open
+        st[0] = force
+        st[1] = q1
+        st[2] = q2
+        st[3] = q_leak
+        st[4] = opening
         return 0.0
 
     @numba.cfunc(_SIG)
@@ -149,10 +138,7 @@ def bind(plant, data) -> np.ndarray:
     _INTS[:] = [data.act.size, data.qpos.size, data.qvel.size, data.ctrl.size,
                 plant.actuator_id, plant.act_adr, plant.qpos_adr, plant.dof_adr,
                 1 if plant.act_num == 4 else 0, 0]
-    spool = list(plant._spool_coef) if plant.act_num == 4 else [0.0] * 6
-    _PARAMS[:] = [plant.dt, plant.A1, plant.A2, plant.L, plant.L0, plant.k, plant.p_cr,
-                  plant.p_supply, plant.p_tank, plant.leak, plant.p_floor, plant.underlap,
-                  plant.fluid.bulk_modulus, *spool, plant.theta, 0.0, 0.0, 0.0, 0.0]
+    _PARAMS[:] = plant._step_constants
     _bound = (plant, data, state)   # keep the arrays alive while bound
     return state
 
