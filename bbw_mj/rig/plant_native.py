@@ -8,8 +8,7 @@ directly, so the two paths give bit-identical runs.  The addresses of the MjData
 arrays the callbacks touch sit in tables at fixed addresses, so one (model,
 data) pair is served at a time; :func:`bbw_mj.rig.plant.hydraulics_installed`
 uses them when one plant runs alone and numba is installed, and the Python
-callbacks otherwise (two models at once, entrained air).  numba is optional
-(``pip install bbw-mj[fast]``).
+callbacks otherwise (two models at once, entrained air, ``BBW_MJ_NATIVE=0``).
 """
 
 from __future__ import annotations
@@ -19,8 +18,7 @@ import numpy as np
 try:
     import numba
     from numba import types
-    from numba.core import cgutils
-    from numba.extending import intrinsic, register_jitable
+    from numba.extending import register_jitable
 except ImportError:  # pragma: no cover - exercised where numba is absent
     numba = None
 
@@ -33,14 +31,7 @@ STATE_FIELDS = ("force", "q1", "q2", "q_leak", "valve_opening", "cavitation_step
 N_CONSTANTS = 24
 
 if numba is not None:
-    @intrinsic
-    def _as_pointer(typingctx, address):
-        """uint64 address → void* (numba has no built-in cast)."""
-        sig = types.voidptr(types.uint64)
-
-        def codegen(context, builder, signature, args):
-            return builder.inttoptr(args[0], cgutils.voidptr_t)
-        return sig, codegen
+    from bbw_mj.rig.native import as_pointer as _as_pointer
 
     # hydraulic_step calls these as plain module globals: let numba compile them
     # where jitted code calls them (the Python functions stay as they are).

@@ -1,0 +1,38 @@
+"""MuJoCo's C step called from compiled code (bbw_mj.rig.native) equals mujoco.mj_step."""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+
+from bbw_mj.rig.native import function_address, step_n
+from bbw_mj.rig.plant import HydraulicCylinder, hydraulics_installed
+from bbw_mj.rig.spec import build_model
+
+
+def _run(testbed, native: bool, n: int = 3000):
+    model = build_model(testbed)
+    data = mujoco.MjData(model)
+    plant = HydraulicCylinder(model, testbed)
+    with hydraulics_installed(plant, data=data):
+        mujoco.mj_resetDataKeyframe(model, data, 0)
+        mujoco.mj_forward(model, data)
+        data.ctrl[plant.actuator_id] = 0.3
+        if native:
+            step_n(np.uint64(function_address("mj_step")), np.uint64(model._address),
+                   np.uint64(data._address), n)
+        else:
+            mujoco.mj_step(model, data, nstep=n)
+    return data, model
+
+
+def test_compiled_call_of_mj_step_is_bit_identical(reference_testbed):
+    (a, model), (b, _) = _run(reference_testbed, False), _run(reference_testbed, True)
+    assert a.time == b.time and a.time > 0.0
+    for name in ("qpos", "qvel", "act", "qacc", "sensordata"):
+        assert np.array_equal(getattr(a, name), getattr(b, name)), name
+    assert not np.array_equal(b.qpos, model.key_qpos[0])         # the valve moved it
+
+
+def test_function_address_names_the_library_symbols():
+    assert function_address("mj_step") != function_address("mj_step1") != 0
