@@ -131,6 +131,9 @@ def simulate(testbed: Testbed, profile, scenario: Scenario, controller, *,
     status, message = "ok", ""
     k = 0
     half_period = 0.5 * control_period
+    opt = model.opt
+    flags = int(opt.disableflags)
+    flags_without_sensors = flags | int(mujoco.mjtDisableBit.mjDSBL_SENSOR)
     wall_physics, wall_start = 0.0, perf_counter()
     try:
         with hydraulics_installed(plant, data=data):
@@ -203,10 +206,17 @@ def simulate(testbed: Testbed, profile, scenario: Scenario, controller, *,
                     break
                 # The driver's force at the period's midpoint, held over the period
                 # (midpoint rule: O(T²·F̈) ≈ 1e-3 N on fast-apply), perpendicular
-                # to the lever; then all physics steps of the period in one call.
+                # to the lever; then the physics steps of the period.  The sensors
+                # are read at samples only, so MuJoCo computes them in the last
+                # step alone (they do not act on the dynamics: same state, bit for
+                # bit; the force sensor's pass is ~8 % of a step, docs/performance.md).
                 apply_pad_force(scenario.force_at(t + half_period))
                 w0 = perf_counter()
-                mujoco.mj_step(model, data, nstep=n_sub)
+                if n_sub > 1:
+                    opt.disableflags = flags_without_sensors
+                    mujoco.mj_step(model, data, nstep=n_sub - 1)
+                    opt.disableflags = flags
+                mujoco.mj_step(model, data)
                 wall_physics += perf_counter() - w0
                 check_state(t + control_period)
     except SimulationDiverged as err:
