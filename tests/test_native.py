@@ -36,3 +36,23 @@ def test_compiled_call_of_mj_step_is_bit_identical(reference_testbed):
 
 def test_function_address_names_the_library_symbols():
     assert function_address("mj_step") != function_address("mj_step1") != 0
+
+
+def test_embedded_fields_are_found_and_shared(reference_testbed):
+    import ctypes
+
+    from bbw_mj.rig.native import disableflags_address, warning_number_address
+    model = build_model(reference_testbed)
+    data = mujoco.MjData(model)
+    flags = model.opt.disableflags
+    address = disableflags_address(model)
+    assert ctypes.c_int32.from_address(address).value == flags
+    ctypes.c_int32.from_address(address).value = flags | 4
+    assert model.opt.disableflags == flags | 4          # the same memory
+    model.opt.disableflags = flags
+    seen = set()
+    for w in range(len(data.warning)):
+        a = warning_number_address(data, w)
+        ctypes.c_int32.from_address(a).value = 40 + w
+        assert data.warning[w].number == 40 + w and a not in seen
+        seen.add(a)

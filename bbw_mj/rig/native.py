@@ -71,3 +71,67 @@ def step_n(mj_step, model, data, n):
     """``n`` calls of the C function at ``mj_step`` on (model, data) addresses (uint64)."""
     for _ in range(n):
         call_model_data(mj_step, model, data)
+
+
+def field_address(struct_address: int, size_bytes: int, get, set_, dtype) -> int:
+    """The address of a scalar field inside a MuJoCo struct, found by writing it.
+
+    MuJoCo's structs embed some scalars (``mjModel.opt.disableflags``,
+    ``mjData.warning[i].number``) that the bindings expose only as attributes.
+    Two distinct values are written through ``set_`` and the one offset within
+    the first ``size_bytes`` whose content follows both is the field; the
+    original value is restored.  Raises OSError if no single offset matches.
+    """
+    import numpy as np
+    width = np.dtype(dtype).itemsize
+    view = np.ctypeslib.as_array((ctypes.c_char * (size_bytes - size_bytes % width))
+                                 .from_address(struct_address)).view(dtype)
+    original = get()
+    found = None
+    try:
+        candidates = None
+        for probe in (0x5A3C1F, 0x2B6D47):
+            set_(probe)
+            hits = set(np.flatnonzero(view == probe).tolist())
+            candidates = hits if candidates is None else candidates & hits
+        if len(candidates) == 1:
+            found = candidates.pop() * width
+    finally:
+        set_(original)
+    if found is None:
+        raise OSError("cannot locate the field in the MuJoCo struct")
+    return struct_address + found
+
+
+def disableflags_address(model) -> int:
+    """Address of ``model.opt.disableflags`` (int32) inside the mjModel struct."""
+    opt = model.opt
+
+    def set_(v):
+        opt.disableflags = v
+    return field_address(model._address, 4096, lambda: opt.disableflags, set_, "int32")
+
+
+def pointer_field_offset(struct_address: int, pointer: int, limit: int = 1 << 22) -> int:
+    """Offset of the first field of a struct that holds ``pointer``, read 4 KiB at a time
+    (so nothing past that field, which lies inside the struct, is read)."""
+    step = 4096
+    for start in range(0, limit, step):
+        chunk = (ctypes.c_uint64 * (step // 8)).from_address(struct_address + start)
+        for i, value in enumerate(chunk):
+            if value == pointer:
+                return start + 8 * i
+    raise OSError("pointer not found in the MuJoCo struct")
+
+
+def warning_number_address(data, warning: int) -> int:
+    """Address of ``data.warning[warning].number`` (int32) inside the mjData struct.
+
+    The warnings lie before mjData's array pointers (after the solver statistics),
+    so the search stops at the pointer to ``qpos``."""
+    w = data.warning[warning]
+
+    def set_(v):
+        w.number = v
+    span = pointer_field_offset(data._address, data.qpos.ctypes.data)
+    return field_address(data._address, span, lambda: w.number, set_, "int32")
