@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from typing import Protocol, runtime_checkable
 
+from bbw_mj.jit import jit
 from bbw_mj.signals import Command, Measurement, Reference
 
 
@@ -31,3 +32,8 @@ class Controller(Protocol):
 def saturate(u: float, limit: float = 1.0) -> float:
     """Clip the valve command to [−limit, limit]."""
     return limit if u > limit else (-limit if u < -limit else u)
+
+
+#: :func:`saturate` compiled (:mod:`bbw_mj.jit`): the same source, for the compiled
+#: controller blocks (Python code calls :func:`saturate`, which is faster there).
+saturate_compiled = jit(saturate)

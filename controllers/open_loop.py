@@ -7,6 +7,20 @@ the measurement's time stamp, which a sensor delay may shift).  The command is
 saturated to [−1, 1]; ``Command.valve_unsaturated`` keeps the program value.
 ``model`` is None: :func:`bbw_mj.loop.simulate.simulate` then builds the reference
 generator on the plant's testbed.
+
+Compiled player (:mod:`bbw_mj.jit`).  Each built-in program is a ``params``
+array (:data:`P_KIND` …, :data:`N_PARAMS` slots) and two tables (step times and
+values, or the samples; empty where unused); :func:`program_value` evaluates any
+of them at a sample time and :func:`open_loop_update` is one sample of the
+player (state: :data:`S_SAMPLE`, the samples since reset).  The programs'
+``value`` and :class:`OpenLoopValve` call these, so the Python and a compiled
+loop share one source.  The chirp is :func:`chirp_phase`, scipy.signal.chirp's
+formulas once more: bit-identical to scipy for 'linear' and 'logarithmic'; for
+'quadratic' (τ³) and 'hyperbolic' (log) scipy's numpy ufuncs run numpy's own
+SIMD power/log kernels (AVX-512 here, not correctly rounded and CPU-dependent)
+where this uses the C library's pow/log, so about 1 sample in 30–600 has a phase
+up to 4 ulps from scipy's: |ΔU| <= amplitude·(8ε·|phase| + 4ε), ε = 2⁻⁵² (≈ 4e-12
+for a 5 s sweep to 1 kHz; tests/test_open_loop.py checks it).
 """
 
 from __future__ import annotations
@@ -15,17 +29,107 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.signal import chirp
 
 from bbw_mj.errors import ParameterError
+from bbw_mj.jit import jit
 from bbw_mj.signals import Command, Measurement, Reference
-from controllers.base import saturate
+from controllers.base import saturate, saturate_compiled
 
-__all__ = ["StepProgram", "ChirpProgram", "SampledProgram", "OpenLoopValve", "as_program"]
+__all__ = ["StepProgram", "ChirpProgram", "SampledProgram", "OpenLoopValve", "as_program",
+           "program_value", "open_loop_update", "open_loop_reset", "chirp_phase"]
 
 #: Times within this fraction of a period of a sample count as that sample
 #: (k·period is not exact in binary floating point).
 _TIME_SLACK = 1e-6
+
+# -- the compiled program evaluation -----------------------------------------------
+#: Program kinds (params[P_KIND]).
+KIND_STEPS, KIND_SAMPLED, KIND_CHIRP = 0, 1, 2
+#: Chirp laws (params[P_METHOD] is the index), scipy.signal.chirp's names.
+CHIRP_METHODS = ("linear", "quadratic", "logarithmic", "hyperbolic")
+#: params slots: kind; the player's period (s, 0 in a program's own params); start_s;
+#: sample_time_s (0: the period); chirp f0, f1 (Hz), amplitude, duration (s), offset,
+#: method, log(f1/f0) (numpy's, as scipy computes it).
+(P_KIND, P_PERIOD, P_START, P_SAMPLE_TIME, P_F0, P_F1, P_AMPLITUDE, P_DURATION, P_OFFSET,
+ P_METHOD, P_LOG_RATIO) = range(11)
+N_PARAMS = 11
+#: state slot of the player: samples since reset (k, a whole number).
+S_SAMPLE = 0
+N_STATE = 1
+#: scipy.signal.chirp's phi = −90° in rad (np.deg2rad(−90.0)): the sweep starts at U = offset.
+CHIRP_PHI = -90.0 * (math.pi / 180.0)
+_EMPTY = np.zeros(0)
+
+
+@jit
+def chirp_phase(tau, f0, t1, f1, method, log_ratio):
+    """Phase of scipy.signal.chirp (vertex_zero) at τ, rad: its ``_chirp_phase`` formulas.
+
+    ``method`` indexes :data:`CHIRP_METHODS`; ``log_ratio`` = log(f1/f0) (logarithmic).
+    """
+    if method == 0:
+        beta = (f1 - f0) / t1
+        return 2 * math.pi * (f0 * tau + 0.5 * beta * tau * tau)
+    if method == 1:
+        beta = (f1 - f0) / (t1 ** 2.0)
+        return 2 * math.pi * (f0 * tau + beta * tau ** 3.0 / 3)
+    if f0 == f1:
+        return 2 * math.pi * f0 * tau
+    if method == 2:
+        beta = t1 / log_ratio
+        return 2 * math.pi * beta * f0 * ((f1 / f0) ** (tau / t1) - 1.0)
+    sing = -f1 * t1 / (f0 - f1)
+    return 2 * math.pi * (-sing * f0) * math.log(abs(1 - tau / sing))
+
+
+@jit
+def program_value(params, times, values, t, period):
+    """U of the program (params, times, values) at sample time t, s (control period ``period``)."""
+    kind = params[P_KIND]
+    slack = _TIME_SLACK * period
+    if kind == KIND_STEPS:
+        i = np.searchsorted(times, t + slack, side="right") - 1
+        return values[i] if i >= 0 else 0.0
+    if kind == KIND_SAMPLED:
+        dt = params[P_SAMPLE_TIME]
+        if not dt > 0.0:
+            dt = period
+        i = math.floor((t - params[P_START]) / dt + slack / dt)
+        return values[i] if 0 <= i < values.size else 0.0
+    tau = t - params[P_START]
+    duration = params[P_DURATION]
+    if tau < -slack or tau > duration + slack:
+        return params[P_OFFSET]
+    tau = 0.0 if tau < 0.0 else tau
+    tau = duration if duration < tau else tau
+    phase = chirp_phase(tau, params[P_F0], duration, params[P_F1], int(params[P_METHOD]),
+                        params[P_LOG_RATIO])
+    return params[P_OFFSET] + params[P_AMPLITUDE] * math.cos(phase + CHIRP_PHI)
+
+
+@jit
+def open_loop_reset(state):
+    """Start the player: sample count 0."""
+    state[S_SAMPLE] = 0.0
+
+
+@jit
+def open_loop_update(params, times, values, state):
+    """One sample of the player: (valve, unsaturated U, program time t_k = k·period)."""
+    k = state[S_SAMPLE]
+    period = params[P_PERIOD]
+    t = k * period
+    state[S_SAMPLE] = k + 1.0
+    u = program_value(params, times, values, t, period)
+    return saturate_compiled(u), u, t
+
+
+def _params(kind: int, **slots) -> np.ndarray:
+    p = np.zeros(N_PARAMS)
+    p[P_KIND] = kind
+    for name, value in slots.items():
+        p[globals()["P_" + name.upper()]] = value
+    return p
 
 
 @dataclass(frozen=True)
@@ -47,19 +151,19 @@ class StepProgram:
         object.__setattr__(self, "steps", steps)
         object.__setattr__(self, "_times", np.array(times))
         object.__setattr__(self, "_values", np.array([u for _, u in steps]))
+        object.__setattr__(self, "kernel", (_params(KIND_STEPS), self._times, self._values))
 
     def value(self, t: float, period: float) -> float:
         """U at sample time t, s (a step at t_i acts from the first sample at or after t_i)."""
-        i = int(np.searchsorted(self._times, t + _TIME_SLACK * period, side="right")) - 1
-        return float(self._values[i]) if i >= 0 else 0.0
+        return program_value(self.kernel[0], self._times, self._values, t, period)
 
 
 @dataclass(frozen=True)
 class ChirpProgram:
     """U = offset + amplitude·sin(swept phase), f0_hz → f1_hz over duration_s from start_s.
 
-    scipy.signal.chirp with phi = −90° (the sweep starts at U = offset); U = offset
-    outside the sweep.  ``method``: 'linear', 'quadratic', 'logarithmic', 'hyperbolic'.
+    scipy.signal.chirp's formulas with phi = −90° (the sweep starts at U = offset), in
+    :func:`chirp_phase`; U = offset outside the sweep.  ``method``: 'linear', 'quadratic', 'logarithmic', 'hyperbolic'.
     """
 
     f0_hz: float
@@ -80,19 +184,18 @@ class ChirpProgram:
                 raise ParameterError(name, getattr(self, name), "a finite number")
         if self.start_s < 0:
             raise ParameterError("start_s", self.start_s, ">= 0 s")
-        if self.method not in ("linear", "quadratic", "logarithmic", "hyperbolic"):
+        if self.method not in CHIRP_METHODS:
             raise ParameterError("method", self.method,
                                  "'linear', 'quadratic', 'logarithmic' or 'hyperbolic'")
+        params = _params(KIND_CHIRP, start=self.start_s, f0=self.f0_hz, f1=self.f1_hz,
+                         amplitude=self.amplitude, duration=self.duration_s,
+                         offset=self.offset, method=CHIRP_METHODS.index(self.method),
+                         log_ratio=float(np.log(float(self.f1_hz) / float(self.f0_hz))))
+        object.__setattr__(self, "kernel", (params, _EMPTY, _EMPTY))
 
     def value(self, t: float, period: float) -> float:
-        """U at sample time t, s."""
-        tau = t - self.start_s
-        if tau < -_TIME_SLACK * period or tau > self.duration_s + _TIME_SLACK * period:
-            return float(self.offset)
-        tau = min(max(tau, 0.0), self.duration_s)
-        return float(self.offset + self.amplitude * chirp(tau, self.f0_hz, self.duration_s,
-                                                          self.f1_hz, method=self.method,
-                                                          phi=-90.0))
+        """U at sample time t, s (:func:`program_value`)."""
+        return program_value(self.kernel[0], _EMPTY, _EMPTY, t, period)
 
     def frequency(self, t: float) -> float:
         """Instantaneous frequency at time t, Hz (scipy.signal.chirp's laws, τ = t − start_s)."""
@@ -126,14 +229,16 @@ class SampledProgram:
             raise ParameterError("sample_time_s", self.sample_time_s, "> 0 s")
         if not (math.isfinite(self.start_s) and self.start_s >= 0):
             raise ParameterError("start_s", self.start_s, ">= 0 s")
+        table = vals.copy()                    # the kernel's own (writable) copy
         vals.flags.writeable = False
         object.__setattr__(self, "values", vals)
+        params = _params(KIND_SAMPLED, start=self.start_s, sample_time=self.sample_time_s or 0.0)
+        object.__setattr__(self, "kernel", (params, _EMPTY, table))
 
     def value(self, t: float, period: float) -> float:
         """U at sample time t, s."""
-        dt = self.sample_time_s or period
-        i = math.floor((t - self.start_s) / dt + _TIME_SLACK * period / dt)
-        return float(self.values[i]) if 0 <= i < self.values.size else 0.0
+        params, _, table = self.kernel
+        return program_value(params, _EMPTY, table, t, period)
 
 
 def as_program(program):
@@ -161,6 +266,15 @@ class OpenLoopValve:
             raise ParameterError("period", period, "> 0 s")
         self.program = as_program(program)
         self.model = None
+        #: The compiled player's (params, times, values) for a built-in program, else None
+        #: (a program of your own: its ``value`` is called from Python).
+        self.kernel = None
+        kernel = getattr(self.program, "kernel", None)
+        if isinstance(self.program, (StepProgram, ChirpProgram, SampledProgram)) and kernel:
+            params = kernel[0].copy()
+            params[P_PERIOD] = self.period
+            self.kernel = (params, kernel[1], kernel[2])
+        self.state = np.zeros(N_STATE)
         self._k = 0
 
     def value(self, t: float) -> float:
@@ -169,8 +283,13 @@ class OpenLoopValve:
 
     def reset(self, meas: Measurement, ref: Reference) -> None:
         self._k = 0
+        open_loop_reset(self.state)
 
     def update(self, meas: Measurement, ref: Reference) -> Command:
+        if self.kernel is not None:
+            params, times, values = self.kernel
+            valve, u, t = open_loop_update(params, times, values, self.state)
+            return Command(valve, u, {"program_time": t})
         t = self._k * self.period
         self._k += 1
         u = self.value(t)

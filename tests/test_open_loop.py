@@ -126,3 +126,84 @@ def test_program_forms_and_errors():
         OpenLoopValve(0.0, [(0.0, 0.1)])
     with pytest.raises(ParameterError):
         make_controller("bang-bang", None, T)
+
+
+# -- the compiled player (controllers.open_loop.program_value / open_loop_update) ------
+def _old_step_value(prog, t, period):
+    """StepProgram.value as it was written in Python before the compiled player."""
+    i = int(np.searchsorted(prog._times, t + 1e-6 * period, side="right")) - 1
+    return float(prog._values[i]) if i >= 0 else 0.0
+
+
+def _old_sampled_value(prog, t, period):
+    """SampledProgram.value as it was written in Python before the compiled player."""
+    dt = prog.sample_time_s or period
+    i = math.floor((t - prog.start_s) / dt + 1e-6 * period / dt)
+    return float(prog.values[i]) if 0 <= i < prog.values.size else 0.0
+
+
+def test_compiled_steps_and_samples_are_the_python_formulas():
+    rng = np.random.default_rng(7)
+    times = np.concatenate([np.linspace(-0.01, 0.2, 3001), np.arange(2100) * T,
+                            rng.uniform(0.0, 0.2, 2000)])
+    steps = StepProgram(((0.0, 0.1), (0.01, -0.5), (0.0203, 1.5), (0.05, 0.0), (0.1, -2.0)))
+    late = StepProgram(((0.002, 0.5),))
+    sampled = SampledProgram(tuple(rng.normal(size=2000)))
+    slow = SampledProgram(tuple(rng.normal(size=40)), sample_time_s=3.3e-3, start_s=0.0123)
+    for prog, old in ((steps, _old_step_value), (late, _old_step_value),
+                      (sampled, _old_sampled_value), (slow, _old_sampled_value)):
+        for period in (T, 1e-3):
+            new = np.array([prog.value(float(t), period) for t in times])
+            ref = np.array([old(prog, float(t), period) for t in times])
+            np.testing.assert_array_equal(new, ref)
+
+
+def test_compiled_chirp_is_scipys_formula():
+    """linear/logarithmic bit for bit; quadratic/hyperbolic within 4 ulps of the phase
+    (numpy's SIMD power/log kernels against the C library's, module docstring)."""
+    from scipy.signal import chirp
+    from scipy.signal._waveforms import _chirp_phase
+
+    from controllers.open_loop import CHIRP_METHODS, CHIRP_PHI
+    assert CHIRP_PHI == float(np.deg2rad(-90.0))
+    rng = np.random.default_rng(1)
+    eps = np.finfo(float).eps
+    for f0, f1, dur, amp in ((2.0, 300.0, 0.25, 1.2), (400.0, 3.0, 0.2, 0.7),
+                             (1.0, 1000.0, 5.0, 1.0), (50.0, 50.0, 1.0, 0.3)):
+        tau = np.concatenate([np.linspace(0.0, dur, 5001), rng.uniform(0.0, dur, 5000)])
+        for method in CHIRP_METHODS:
+            prog = ChirpProgram(f0, f1, amp, dur, start_s=0.0, offset=0.0, method=method)
+            new = np.array([prog.value(float(t), T) for t in tau])
+            ref = amp * np.array([chirp(t, f0, dur, f1, method=method, phi=-90.0) for t in tau])
+            if method in ("linear", "logarithmic") or f0 == f1:
+                np.testing.assert_array_equal(new, ref)
+            else:
+                phase = np.array([float(_chirp_phase(t, f0, dur, f1, method)) for t in tau])
+                assert np.all(np.abs(new - ref) <= amp * (8 * eps * np.abs(phase) + 4 * eps))
+
+
+def test_compiled_player_plays_the_program_and_a_custom_program_plays_in_python():
+    for prog in (StepProgram(((0.0, 0.3), (0.004, -1.7), (0.0071, 2.0))),
+                 ChirpProgram(20.0, 400.0, 1.4, 0.01, start_s=0.002, offset=0.1,
+                              method="quadratic"),
+                 SampledProgram(tuple(np.linspace(-1.5, 1.5, 77)), sample_time_s=1.7e-4)):
+        ctrl = OpenLoopValve(T, prog)
+        assert ctrl.kernel is not None
+        u, raw = play(ctrl, 150)
+        expected = np.array([prog.value(k * T, T) for k in range(150)])
+        np.testing.assert_array_equal(raw, expected)
+        np.testing.assert_array_equal(u, np.clip(expected, -1, 1))
+        play(ctrl, 3)                                # reset restarts the program time
+        m = Measurement(0.0, 0.0, 0.0, 0.0, 0.0)
+        ctrl.reset(m, REF)
+        assert ctrl.update(m, REF).terms == {"program_time": 0.0}
+
+    class Ramp:
+        def value(self, t, period):
+            return 100.0 * t
+
+    ctrl = OpenLoopValve(T, Ramp())
+    assert ctrl.kernel is None
+    u, raw = play(ctrl, 200)
+    np.testing.assert_array_equal(raw, 100.0 * (np.arange(200) * T))
+    np.testing.assert_array_equal(u, np.clip(raw, -1, 1))
