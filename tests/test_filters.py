@@ -312,3 +312,91 @@ def test_derivative_filter_validation(kwargs, field):
     with pytest.raises(ParameterError) as info:
         DerivativeFilter(**kwargs)
     assert info.value.field == field
+
+
+# ------------------------------------------------------------------ compiled step
+
+
+def _numpy_step(f, x, u_prev, u):
+    """The step in its numpy form (what the classes computed before the compiled step)."""
+    if f.hold == "foh":
+        y = f.Ad @ x
+        y += f.B0 * u_prev
+        y += f.B1 * u
+        return y
+    y = f.Ad @ x
+    y += f.Bd * u
+    return y
+
+
+@pytest.mark.parametrize("hold", ["zoh", "foh"])
+@pytest.mark.parametrize("kind", ["critical", "butterworth"])
+def test_compiled_step_is_the_numpy_step_bit_for_bit(kind, hold):
+    """state_variable_filter_step = Ad·x (+ B0·u⁻) + B1·u in numpy, exactly, orders 2..8."""
+    from bbw_mj.physics.filters import SVF_U, SVF_X, state_variable_filter_step
+    rng = np.random.default_rng(11)
+    for order in range(2, 9):
+        f = StateVariableFilter(order, 120.0, 1e-4, kind=kind, hold=hold)
+        u = np.cumsum(rng.normal(size=400)) * 0.01
+        f.reset(u[0])
+        x, u_prev = f.state.copy(), float(u[0])
+        state = f.state_array.copy()             # a second, independent state
+        for uk in u.tolist():
+            x = _numpy_step(f, x, u_prev, uk)
+            u_prev = uk
+            got = f.step(uk)
+            state_variable_filter_step(f.params_array, state, uk)
+            assert np.array_equal(got, x), (order, uk)
+            assert np.array_equal(state[SVF_X:SVF_X + order], x)
+        if hold == "foh":
+            assert f.state_array[SVF_U] == u_prev == state[SVF_U]   # the previous input
+
+
+@pytest.mark.parametrize("hold", ["zoh", "foh"])
+def test_derivative_filter_compiled_step_is_the_scalar_formula(hold):
+    from bbw_mj.physics.filters import derivative_filter_reset, derivative_filter_step
+    d = DerivativeFilter(150.0, 1e-4, damping=0.8, hold=hold)
+    (a, b), (c, e) = d.Ad.tolist()
+    e0, f0 = d.B0.tolist()
+    e1, f1 = d.B1.tolist()
+    rng = np.random.default_rng(5)
+    u = (np.cumsum(rng.normal(size=500)) * 3.0).tolist()
+    d.reset(u[0])
+    state = d.state_array.copy()
+    derivative_filter_reset(state, u[0])
+    y, yd, up = u[0], 0.0, u[0]
+    for uk in u:
+        y, yd = a * y + b * yd + e0 * up + e1 * uk, c * y + e * yd + f0 * up + f1 * uk
+        up = uk
+        assert d.step(uk) == (y, yd)
+        assert derivative_filter_step(d.params_array, state, uk) == (y, yd)
+    assert (d.value, d.derivative) == (y, yd) and type(d.value) is float
+
+
+def test_compiled_steps_run_from_compiled_code():
+    """The steps are callable in nopython code (a compiled loop) with the same results."""
+    from bbw_mj.jit import jit
+    from bbw_mj.physics.filters import (SVF_X, derivative_filter_step,
+                                        state_variable_filter_reset, state_variable_filter_step)
+
+    @jit
+    def loop(sp, ss, dp, ds, u, out):
+        state_variable_filter_reset(sp, ss, u[0])
+        for k in range(u.size):
+            state_variable_filter_step(sp, ss, u[k])
+            y, yd = derivative_filter_step(dp, ds, ss[SVF_X])
+            out[k, 0] = ss[SVF_X + 1]
+            out[k, 1] = y
+            out[k, 2] = yd
+
+    f = StateVariableFilter(5, 90.0, 1e-4, hold="foh")
+    d = DerivativeFilter(200.0, 1e-4)
+    u = np.sin(np.arange(300) * 0.01) * 0.05
+    out = np.empty((u.size, 3))
+    loop(f.params_array, f.state_array.copy(), d.params_array, d.state_array.copy(), u, out)
+    f.reset(u[0])
+    want = []
+    for uk in u.tolist():
+        x = f.step(uk)
+        want.append((x[1], *d.step(float(x[0]))))
+    assert np.array_equal(out, np.array(want))

@@ -18,6 +18,17 @@ for critical poles) from the filter driven by the smooth signal: the jerk of a
 4th-order 100 Hz filter at dt = 1e-4 s is off by 3.4 % of the jerk of a 10 Hz
 sine and by 330 % at 1 Hz.  Use order >= 5 (1.1e-3 at 1 Hz) or ``hold="foh"``
 (8.7e-6 at 1 Hz) when the top derivative matters.  One small mat-vec per step.
+
+The step itself is compiled (:func:`bbw_mj.jit.jit`), written once and called
+by the classes here and by compiled code: :func:`state_variable_filter_step` /
+:func:`state_variable_filter_reset` and :func:`derivative_filter_step` /
+:func:`derivative_filter_reset`, on a read-only ``params`` array (the discrete
+matrices, filled at construction: the matrix exponential stays in Python) and a
+``state`` array updated in place; the layouts are the ``SVF_*`` and ``DF_*``
+slot constants below, and each class exposes its two arrays as ``params_array``
+and ``state_array``.  The state-variable filter's mat-vec Ad·x is numpy's
+(BLAS dgemv, through numba's ``np.dot``), so the compiled step rounds exactly
+like the numpy expression it replaced.
 """
 
 from __future__ import annotations
@@ -29,10 +40,15 @@ import numpy as np
 from scipy.linalg import expm
 
 from bbw_mj.errors import ParameterError
+from bbw_mj.jit import jit
 from bbw_mj.params.fields import check_fields, option, quantity
 
 __all__ = ["StateVariableFilterParams", "DerivativeFilterParams", "StateVariableFilter",
-           "DerivativeFilter", "filter_poles", "companion_matrices", "hold_discretize"]
+           "DerivativeFilter", "filter_poles", "companion_matrices", "hold_discretize",
+           "state_variable_filter_params", "state_variable_filter_state",
+           "state_variable_filter_step", "state_variable_filter_reset",
+           "derivative_filter_params", "derivative_filter_state",
+           "derivative_filter_step", "derivative_filter_reset"]
 
 _HOLDS = ("zoh", "foh")
 _HOLD_DOC = "input between samples: 'zoh' held constant, 'foh' linear (triangle hold)"
@@ -136,6 +152,132 @@ def hold_discretize(den_normalized: np.ndarray, omega_rad_s: float,
     return Ad, E[:n, n] * scale, E[:n, n + 1] * scale
 
 
+# ------------------------------------------------------------- compiled steps
+#
+# State-variable filter of order n.  params (read-only, 2 + n² + 2n slots):
+#   [SVF_ORDER] n, [SVF_FOH] 1.0 for "foh" else 0.0, then from SVF_AD the n×n
+#   matrix Ad row-major, then B0 (n; zeros for "zoh") and B1 (n; Bd for "zoh").
+# state (1 + 2n slots): [SVF_U] the previous input (FOH), from SVF_X the filter
+#   state x = [y, y', …, y^(n−1)], then n work slots (the mat-vec's output).
+SVF_ORDER = 0
+SVF_FOH = 1
+SVF_AD = 2
+SVF_U = 0
+SVF_X = 1
+
+# Derivative filter (order 2).  params (8 slots): Ad = [[DF_A, DF_B], [DF_C, DF_D]],
+#   B0 = (DF_E0, DF_F0), B1 = (DF_E1, DF_F1).  state (3 slots): [DF_Y] filtered
+#   value, [DF_YD] its derivative, [DF_U] the previous input.
+DF_A, DF_B, DF_C, DF_D, DF_E0, DF_F0, DF_E1, DF_F1 = range(8)
+DF_Y = 0
+DF_YD = 1
+DF_U = 2
+
+
+def state_variable_filter_params(Ad: np.ndarray, B0: np.ndarray, B1: np.ndarray,
+                                 hold: str) -> np.ndarray:
+    """The read-only params array of :func:`state_variable_filter_step` (layout ``SVF_*``)."""
+    n = Ad.shape[0]
+    p = np.empty(SVF_AD + n * n + 2 * n)
+    p[SVF_ORDER] = n
+    p[SVF_FOH] = 1.0 if hold == "foh" else 0.0
+    p[SVF_AD:SVF_AD + n * n] = np.asarray(Ad, dtype=float).ravel()
+    p[SVF_AD + n * n:SVF_AD + n * n + n] = B0
+    p[SVF_AD + n * n + n:] = B1
+    p.flags.writeable = False
+    return p
+
+
+def state_variable_filter_state(order: int) -> np.ndarray:
+    """A zero state array for a filter of ``order`` (layout ``SVF_*``)."""
+    return np.zeros(SVF_X + 2 * order)
+
+
+@jit
+def state_variable_filter_reset(params, state, value):
+    """At rest at ``value``: y = value, all derivatives 0, previous input = value."""
+    n = int(params[SVF_ORDER])
+    state[SVF_U] = value
+    state[SVF_X] = value
+    for i in range(1, n):
+        state[SVF_X + i] = 0.0
+
+
+@jit
+def state_variable_filter_step(params, state, u):
+    """One step with input sample u; the new x is ``state[SVF_X:SVF_X + n]``.
+
+    "zoh": x ← Ad·x + Bd·u; "foh": x ← Ad·x + B0·u⁻ + B1·u, u⁻ ← u.  The sums
+    run as in the numpy form (Ad·x by BLAS dgemv, then the input terms added
+    one vector at a time), so the result is bit-identical to it.
+    """
+    n = int(params[SVF_ORDER])
+    nn = n * n
+    ad = params[SVF_AD:SVF_AD + nn].reshape((n, n))
+    x = state[SVF_X:SVF_X + n]
+    work = state[SVF_X + n:SVF_X + 2 * n]
+    np.dot(ad, x, work)
+    b0 = SVF_AD + nn
+    b1 = b0 + n
+    if params[SVF_FOH] != 0.0:
+        up = state[SVF_U]
+        for i in range(n):
+            v = work[i] + params[b0 + i] * up
+            x[i] = v + params[b1 + i] * u
+        state[SVF_U] = u
+    else:
+        for i in range(n):
+            x[i] = work[i] + params[b1 + i] * u
+
+
+@jit
+def _state_variable_filter_step_copy(params, state, u):
+    """:func:`state_variable_filter_step`, returning a fresh copy of x (for the class)."""
+    state_variable_filter_step(params, state, u)
+    n = int(params[SVF_ORDER])
+    return state[SVF_X:SVF_X + n].copy()
+
+
+def derivative_filter_params(Ad: np.ndarray, B0: np.ndarray, B1: np.ndarray) -> np.ndarray:
+    """The read-only params array of :func:`derivative_filter_step` (layout ``DF_*``)."""
+    (a, b), (c, d) = np.asarray(Ad, dtype=float).tolist()
+    e0, f0 = np.asarray(B0, dtype=float).tolist()
+    e1, f1 = np.asarray(B1, dtype=float).tolist()
+    p = np.array([a, b, c, d, e0, f0, e1, f1])
+    p.flags.writeable = False
+    return p
+
+
+def derivative_filter_state() -> np.ndarray:
+    """A zero state array (layout ``DF_*``)."""
+    return np.zeros(3)
+
+
+@jit
+def derivative_filter_reset(state, value):
+    """At rest at ``value`` (derivative 0; previous input = value)."""
+    state[DF_Y] = value
+    state[DF_YD] = 0.0
+    state[DF_U] = value
+
+
+@jit
+def derivative_filter_step(params, state, u):
+    """One step with input sample u; returns (filtered, derivative) after it.
+
+    [y, ẏ] ← Ad·[y, ẏ] + B0·u⁻ + B1·u (B0 = 0 for "zoh"), u⁻ ← u.
+    """
+    y = state[DF_Y]
+    yd = state[DF_YD]
+    up = state[DF_U]
+    y1 = params[DF_A] * y + params[DF_B] * yd + params[DF_E0] * up + params[DF_E1] * u
+    yd1 = params[DF_C] * y + params[DF_D] * yd + params[DF_F0] * up + params[DF_F1] * u
+    state[DF_Y] = y1
+    state[DF_YD] = yd1
+    state[DF_U] = u
+    return y1, yd1
+
+
 class _HoldFilter:
     """Common core: companion low-pass, exact ZOH/FOH, state [y, y', …, y^(n−1)]."""
 
@@ -179,7 +321,8 @@ class StateVariableFilter(_HoldFilter):
         omega = 2.0 * math.pi * bandwidth_hz
         super().__init__(filter_poles(order, omega, kind), omega, dt_s, hold)
         self.order = order
-        self._foh = hold == "foh"
+        self.params_array = state_variable_filter_params(self.Ad, self.B0, self.B1, hold)
+        self.state_array = state_variable_filter_state(order)
         self.reset(0.0)
 
     @property
@@ -189,11 +332,10 @@ class StateVariableFilter(_HoldFilter):
 
     def reset(self, value: float = 0.0) -> np.ndarray:
         """Start at rest at ``value``: y = value, all derivatives 0 (also the held input)."""
-        x = np.zeros(self.order)
-        x[0] = float(value)
+        state_variable_filter_reset(self.params_array, self.state_array, float(value))
+        x = self.state_array[SVF_X:SVF_X + self.order].copy()
         x.flags.writeable = False
         self._x = x
-        self._u = float(value)
         return x
 
     def step(self, u: float) -> np.ndarray:
@@ -202,16 +344,9 @@ class StateVariableFilter(_HoldFilter):
         "zoh": u is held over the next dt_s, the result is the state dt_s later.
         "foh": u is the sample at the current instant (linear from the previous
         one), the result is the state at this instant.  Later steps never modify
-        a returned array.
+        a returned array.  (Compiled: :func:`state_variable_filter_step`.)
         """
-        if self._foh:
-            x = self.Ad @ self._x
-            x += self.B0 * self._u
-            x += self.B1 * u
-            self._u = u
-        else:
-            x = self.Ad @ self._x
-            x += self.Bd * u
+        x = _state_variable_filter_step_copy(self.params_array, self.state_array, float(u))
         x.flags.writeable = False
         self._x = x
         return x
@@ -233,38 +368,32 @@ class DerivativeFilter(_HoldFilter):
         omega = 2.0 * math.pi * bandwidth_hz
         poles = omega * np.roots([1.0, 2.0 * damping, 1.0]).astype(complex)
         super().__init__(poles, omega, dt_s, hold)
-        (a, b), (c, d) = self.Ad.tolist()
-        e0, f0 = self.B0.tolist()
-        e1, f1 = self.B1.tolist()
-        self._coef = (a, b, c, d, e0, f0, e1, f1)
+        self.params_array = derivative_filter_params(self.Ad, self.B0, self.B1)
+        self.state_array = derivative_filter_state()
         self.reset(0.0)
 
     @property
     def value(self) -> float:
         """Filtered signal after the last step (units of the input)."""
-        return self._y
+        return float(self.state_array[DF_Y])
 
     @property
     def derivative(self) -> float:
         """Derivative of the filtered signal after the last step (input units per s)."""
-        return self._yd
+        return float(self.state_array[DF_YD])
 
     @property
     def state(self) -> np.ndarray:
         """[filtered, derivative] after the last step (a new array)."""
-        return np.array([self._y, self._yd])
+        return self.state_array[DF_Y:DF_YD + 1].copy()
 
     def reset(self, value: float = 0.0) -> None:
         """Start at rest at ``value`` (derivative 0; also the held input)."""
-        self._y = float(value)
-        self._yd = 0.0
-        self._u = float(value)
+        derivative_filter_reset(self.state_array, float(value))
 
     def step(self, u: float) -> tuple[float, float]:
-        """Filter one sample u; return (filtered, derivative) after the step (see hold)."""
-        a, b, c, d, e0, f0, e1, f1 = self._coef
-        y, yd, up = self._y, self._yd, self._u
-        self._y = a * y + b * yd + e0 * up + e1 * u
-        self._yd = c * y + d * yd + f0 * up + f1 * u
-        self._u = u
-        return self._y, self._yd
+        """Filter one sample u; return (filtered, derivative) after the step (see hold).
+
+        (Compiled: :func:`derivative_filter_step`.)
+        """
+        return derivative_filter_step(self.params_array, self.state_array, float(u))
