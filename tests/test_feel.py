@@ -270,3 +270,140 @@ def test_plot_feel_curves_writes_png(tmp_path, conv):
     out2 = plot_feel_curves([conv, load_feel_profile("soft-long")], tmp_path / "two.png",
                             measured=(s, conv.apply_threshold(s)))
     assert out2.stat().st_size > 20_000
+
+
+# ------------------------------------------------------------------ compiled step
+
+
+def _python_solver(profile):
+    """The solver as plain Python (its form before it was compiled): the frozen reference."""
+    import math
+    from bisect import bisect_right
+
+    def kernel(st, sign):
+        if st.form == "parametric":
+            k0, fe, inv_se = st.k0, st.F_e, 1.0 / st.s_e
+            cf, c0, d0, d2n = 1.0 + sign * st.c_fc, sign * st.Fc0, st.d0, st.d2 / st.s_n ** 2
+
+            def full(s):
+                e = math.exp(s * inv_se)
+                return ((k0 * s + fe * (e - 1.0)) * cf + c0, (k0 + fe * inv_se * e) * cf,
+                        d0 + d2n * s * s, 2.0 * d2n * s)
+            return full
+        pf, pd, pc = st.interpolators
+        x = [float(v) for v in pf.x]
+        cg, cd = pf.c + sign * pc.c, pd.c
+        g_end = float(st.spring_force_N[-1] + sign * st.coulomb_force_N[-1])
+        d_end = float(st.damping_Ns_per_m[-1])
+
+        def full(s):
+            if s >= x[-1]:
+                return g_end, 0.0, d_end, 0.0
+            i = min(max(bisect_right(x, s) - 1, 0), len(x) - 2)
+            t = s - x[i]
+            a, b, c, d = (float(v) for v in cg[:, i])
+            p, q, r, u = (float(v) for v in cd[:, i])
+            return (((a * t + b) * t + c) * t + d, (3.0 * a * t + 2.0 * b) * t + c,
+                    ((p * t + q) * t + r) * t + u, (3.0 * p * t + 2.0 * q) * t + r)
+        return full
+
+    ka, kr = kernel(profile.apply, 1.0), kernel(profile.release, -1.0)
+
+    def solve(full, s0, F, dt, lo, hi, lo_known, hi_known):
+        G, Gp, d, dp = full(s0)
+        x = s0 - dt * (G - F) / (d + dt * Gp)
+        applying = lo_known
+        if (x <= s0) if applying else (x >= s0):
+            return s0
+        for _ in range(60):
+            if x >= hi or x <= lo:
+                end = hi if x >= hi else lo
+                if not (hi_known if x >= hi else lo_known):
+                    G, Gp, d, dp = full(end)
+                    g = d * (end - s0) + dt * (G - F)
+                    if (g <= 0.0) if end == hi else (g >= 0.0):
+                        return end
+                    if end == hi:
+                        hi_known = True
+                    else:
+                        lo_known = True
+                x = 0.5 * (lo + hi)
+            G, Gp, d, dp = full(x)
+            g = d * (x - s0) + dt * (G - F)
+            if g > 0.0:
+                hi, hi_known = x, True
+            elif g < 0.0:
+                lo, lo_known = x, True
+            else:
+                break
+            gp = dp * (x - s0) + d + dt * Gp
+            xn = x - g / gp if gp > 0.0 else 0.5 * (lo + hi)
+            if abs(xn - x) <= 1e-14 or hi - lo <= 1e-14:
+                break
+            x = xn
+        if applying:
+            return x if G <= F else lo
+        return x if G >= F else hi
+
+    state = {"s": 0.0}
+
+    def step(F, dt):
+        s0, smax = state["s"], profile.s_max
+        if F > ka(s0)[0] and s0 < smax:
+            s1 = solve(ka, s0, F, dt, s0, smax, True, False)
+        elif F < kr(s0)[0] and s0 > 0.0:
+            s1 = solve(kr, s0, F, dt, 0.0, s0, False, True)
+        else:
+            return s0, 0.0, "stick"
+        state["s"] = s1
+        return s1, (s1 - s0) / dt, "apply" if s1 > s0 else ("release" if s1 < s0 else "stick")
+    return step
+
+
+@pytest.mark.parametrize("name", PROFILES)
+def test_compiled_step_equals_the_python_solver_bit_for_bit(name):
+    """pedal_feel_step (through PedalFeel and in a compiled loop) = the plain-Python solver."""
+    p = load_feel_profile(name)
+    rng = np.random.default_rng(7)
+    for dt in (1e-4, 3e-3, 0.04):
+        F = np.concatenate([np.cumsum(rng.normal(size=1500)) * 10.0 + 60.0,
+                            rng.uniform(-100.0, 3000.0, 300), np.full(200, 5000.0),
+                            np.full(200, -80.0)])
+        ref = _python_solver(p)
+        pf = PedalFeel(p)
+        want = [ref(f, dt) for f in F.tolist()]
+        got = [(*pf.step(f, dt), pf.phase) for f in F.tolist()]
+        assert got == want
+        s, v, ph = simulate_feel(p, F, dt)
+        assert s.tolist() == [w[0] for w in want] and v.tolist() == [w[1] for w in want]
+        assert ph.tolist() == [{"apply": 1, "release": -1, "stick": 0}[w[2]] for w in want]
+
+
+def test_compiled_kernel_is_eq1_by_hand(conv):
+    """feel_kernel on the parametric block: eq. (1)'s G, G', d, d' in the same operations."""
+    import math
+
+    from bbw_mj.feel.solver import FEEL_APPLY, FEEL_RELEASE, feel_kernel, pedal_feel_params
+    params = pedal_feel_params(conv)
+    for sign, st_, slot in ((1.0, conv.apply, FEEL_APPLY), (-1.0, conv.release, FEEL_RELEASE)):
+        for s in np.linspace(0.0, conv.s_max, 101).tolist():
+            e = math.exp(s * (1.0 / st_.s_e))
+            G = (st_.k0 * s + st_.F_e * (e - 1.0)) * (1.0 + sign * st_.c_fc) + sign * st_.Fc0
+            Gp = (st_.k0 + st_.F_e * (1.0 / st_.s_e) * e) * (1.0 + sign * st_.c_fc)
+            d2n = st_.d2 / st_.s_n ** 2
+            assert feel_kernel(params, int(params[slot]), s) == (G, Gp, st_.d0 + d2n * s * s,
+                                                                 2.0 * d2n * s)
+
+
+def test_phase_codes_and_state_array(conv):
+    from bbw_mj.feel.solver import FEEL_S, PHASE_APPLY, PHASE_NAMES, PHASE_RELEASE, PHASE_STICK
+    assert [PHASE_NAMES[c] for c in (PHASE_APPLY, PHASE_RELEASE, PHASE_STICK)] == \
+        ["apply", "release", "stick"]
+    pf = PedalFeel(conv)
+    pf.step(300.0, 1e-3)
+    assert pf.phase == "apply" and pf.phase_code == PHASE_APPLY
+    assert pf.state_array[FEEL_S] == pf.travel_m and type(pf.travel_m) is float
+    pf.step(0.0, 1e-3)
+    assert pf.phase == "release" and pf.phase_code == PHASE_RELEASE
+    with pytest.raises(ValueError):
+        simulate_feel(conv, [1.0, float("inf")], 1e-3)
