@@ -9,10 +9,11 @@ saturated to [−1, 1]; ``Command.valve_unsaturated`` keeps the program value.
 generator on the plant's testbed.
 
 Compiled player (:mod:`bbw_mj.jit`).  Each built-in program is a ``params``
-array (:data:`P_KIND` …, :data:`N_PARAMS` slots) and two tables (step times and
-values, or the samples; empty where unused); :func:`program_value` evaluates any
-of them at a sample time and :func:`open_loop_update` is one sample of the
-player (state: :data:`S_SAMPLE`, the samples since reset).  The programs'
+array (slots :data:`P_KIND` … and its table from :data:`P_TABLE`: step times and
+values, or the samples); :func:`program_value` evaluates any of them at a
+sample time, and :func:`open_loop_reset` / :func:`open_loop_update` are the
+player in the compiled controllers' signature (state: :data:`S_SAMPLE`, the
+samples since reset; terms :data:`TERMS`).  The programs'
 ``value`` and :class:`OpenLoopValve` call these, so the Python and a compiled
 loop share one source.  The chirp is :func:`chirp_phase`, scipy.signal.chirp's
 formulas once more: bit-identical to scipy for 'linear' and 'logarithmic'; for
@@ -41,24 +42,25 @@ __all__ = ["StepProgram", "ChirpProgram", "SampledProgram", "OpenLoopValve", "as
 #: Times within this fraction of a period of a sample count as that sample
 #: (k·period is not exact in binary floating point).
 _TIME_SLACK = 1e-6
-
 # -- the compiled program evaluation -----------------------------------------------
 #: Program kinds (params[P_KIND]).
 KIND_STEPS, KIND_SAMPLED, KIND_CHIRP = 0, 1, 2
 #: Chirp laws (params[P_METHOD] is the index), scipy.signal.chirp's names.
 CHIRP_METHODS = ("linear", "quadratic", "logarithmic", "hyperbolic")
-#: params slots: kind; the player's period (s, 0 in a program's own params); start_s;
+#: params slots: kind; the player's period (s; 0 in a program's own params); start_s;
 #: sample_time_s (0: the period); chirp f0, f1 (Hz), amplitude, duration (s), offset,
-#: method, log(f1/f0) (numpy's, as scipy computes it).
+#: method, log(f1/f0) (numpy's, as scipy computes it); the table's length n; from
+#: P_TABLE the table: steps' n times then n values, or the n samples.
 (P_KIND, P_PERIOD, P_START, P_SAMPLE_TIME, P_F0, P_F1, P_AMPLITUDE, P_DURATION, P_OFFSET,
- P_METHOD, P_LOG_RATIO) = range(11)
-N_PARAMS = 11
+ P_METHOD, P_LOG_RATIO, P_TABLE_SIZE, P_TABLE) = range(13)
 #: state slot of the player: samples since reset (k, a whole number).
 S_SAMPLE = 0
 N_STATE = 1
+#: The player's terms (``out`` of :func:`open_loop_update`), as logged.
+TERMS = ("program_time",)
+T_PROGRAM_TIME = 0
 #: scipy.signal.chirp's phi = −90° in rad (np.deg2rad(−90.0)): the sweep starts at U = offset.
 CHIRP_PHI = -90.0 * (math.pi / 180.0)
-_EMPTY = np.zeros(0)
 
 
 @jit
@@ -83,19 +85,20 @@ def chirp_phase(tau, f0, t1, f1, method, log_ratio):
 
 
 @jit
-def program_value(params, times, values, t, period):
-    """U of the program (params, times, values) at sample time t, s (control period ``period``)."""
+def program_value(params, t, period):
+    """U of the program ``params`` at sample time t, s (control period ``period``)."""
     kind = params[P_KIND]
     slack = _TIME_SLACK * period
+    n = int(params[P_TABLE_SIZE])
     if kind == KIND_STEPS:
-        i = np.searchsorted(times, t + slack, side="right") - 1
-        return values[i] if i >= 0 else 0.0
+        i = np.searchsorted(params[P_TABLE:P_TABLE + n], t + slack, side="right") - 1
+        return params[P_TABLE + n + i] if i >= 0 else 0.0
     if kind == KIND_SAMPLED:
         dt = params[P_SAMPLE_TIME]
         if not dt > 0.0:
             dt = period
         i = math.floor((t - params[P_START]) / dt + slack / dt)
-        return values[i] if 0 <= i < values.size else 0.0
+        return params[P_TABLE + i] if 0 <= i < n else 0.0
     tau = t - params[P_START]
     duration = params[P_DURATION]
     if tau < -slack or tau > duration + slack:
@@ -108,27 +111,34 @@ def program_value(params, times, values, t, period):
 
 
 @jit
-def open_loop_reset(state):
-    """Start the player: sample count 0."""
+def open_loop_reset(params, state, t, phi, p1, p2, pad_force, s, v, a, j):
+    """Start the player (the compiled controllers' reset signature): sample count 0."""
     state[S_SAMPLE] = 0.0
 
 
 @jit
-def open_loop_update(params, times, values, state):
-    """One sample of the player: (valve, unsaturated U, program time t_k = k·period)."""
+def open_loop_update(params, state, out, t, phi, p1, p2, pad_force, s, v, a, j):
+    """One sample of the player: (valve, unsaturated U); out[T_PROGRAM_TIME] = k·period.
+
+    The compiled controllers' update signature: measurement (t, φ, p1, p2, F_p) and
+    the reference's piston (s, ṡ, s̈, s⃛) as scalars, all unused here but the count.
+    """
     k = state[S_SAMPLE]
     period = params[P_PERIOD]
-    t = k * period
+    tk = k * period
     state[S_SAMPLE] = k + 1.0
-    u = program_value(params, times, values, t, period)
-    return saturate_compiled(u), u, t
+    u = program_value(params, tk, period)
+    out[T_PROGRAM_TIME] = tk
+    return saturate_compiled(u), u
 
 
-def _params(kind: int, **slots) -> np.ndarray:
-    p = np.zeros(N_PARAMS)
+def _params(kind: int, table=(), **slots) -> np.ndarray:
+    table = np.asarray(table, dtype=float).ravel()
+    p = np.zeros(P_TABLE + table.size)
     p[P_KIND] = kind
     for name, value in slots.items():
         p[globals()["P_" + name.upper()]] = value
+    p[P_TABLE:] = table
     return p
 
 
@@ -151,11 +161,12 @@ class StepProgram:
         object.__setattr__(self, "steps", steps)
         object.__setattr__(self, "_times", np.array(times))
         object.__setattr__(self, "_values", np.array([u for _, u in steps]))
-        object.__setattr__(self, "kernel", (_params(KIND_STEPS), self._times, self._values))
+        object.__setattr__(self, "params", _params(KIND_STEPS, (times, self._values),
+                                                   table_size=len(times)))
 
     def value(self, t: float, period: float) -> float:
         """U at sample time t, s (a step at t_i acts from the first sample at or after t_i)."""
-        return program_value(self.kernel[0], self._times, self._values, t, period)
+        return program_value(self.params, t, period)
 
 
 @dataclass(frozen=True)
@@ -191,11 +202,11 @@ class ChirpProgram:
                          amplitude=self.amplitude, duration=self.duration_s,
                          offset=self.offset, method=CHIRP_METHODS.index(self.method),
                          log_ratio=float(np.log(float(self.f1_hz) / float(self.f0_hz))))
-        object.__setattr__(self, "kernel", (params, _EMPTY, _EMPTY))
+        object.__setattr__(self, "params", params)
 
     def value(self, t: float, period: float) -> float:
-        """U at sample time t, s (:func:`program_value`)."""
-        return program_value(self.kernel[0], _EMPTY, _EMPTY, t, period)
+        """U at sample time t, s."""
+        return program_value(self.params, t, period)
 
     def frequency(self, t: float) -> float:
         """Instantaneous frequency at time t, Hz (scipy.signal.chirp's laws, τ = t − start_s)."""
@@ -229,16 +240,15 @@ class SampledProgram:
             raise ParameterError("sample_time_s", self.sample_time_s, "> 0 s")
         if not (math.isfinite(self.start_s) and self.start_s >= 0):
             raise ParameterError("start_s", self.start_s, ">= 0 s")
-        table = vals.copy()                    # the kernel's own (writable) copy
         vals.flags.writeable = False
         object.__setattr__(self, "values", vals)
-        params = _params(KIND_SAMPLED, start=self.start_s, sample_time=self.sample_time_s or 0.0)
-        object.__setattr__(self, "kernel", (params, _EMPTY, table))
+        object.__setattr__(self, "params", _params(
+            KIND_SAMPLED, vals, start=self.start_s, sample_time=self.sample_time_s or 0.0,
+            table_size=vals.size))
 
     def value(self, t: float, period: float) -> float:
         """U at sample time t, s."""
-        params, _, table = self.kernel
-        return program_value(params, _EMPTY, table, t, period)
+        return program_value(self.params, t, period)
 
 
 def as_program(program):
@@ -266,15 +276,14 @@ class OpenLoopValve:
             raise ParameterError("period", period, "> 0 s")
         self.program = as_program(program)
         self.model = None
-        #: The compiled player's (params, times, values) for a built-in program, else None
-        #: (a program of your own: its ``value`` is called from Python).
-        self.kernel = None
-        kernel = getattr(self.program, "kernel", None)
-        if isinstance(self.program, (StepProgram, ChirpProgram, SampledProgram)) and kernel:
-            params = kernel[0].copy()
-            params[P_PERIOD] = self.period
-            self.kernel = (params, kernel[1], kernel[2])
+        #: The compiled player's params (the program's with the period) for a built-in
+        #: program, else None (a program of your own: its ``value`` runs in Python).
+        self.params = None
+        if isinstance(self.program, (StepProgram, ChirpProgram, SampledProgram)):
+            self.params = self.program.params.copy()
+            self.params[P_PERIOD] = self.period
         self.state = np.zeros(N_STATE)
+        self._out = np.zeros(len(TERMS))
         self._k = 0
 
     def value(self, t: float) -> float:
@@ -283,13 +292,15 @@ class OpenLoopValve:
 
     def reset(self, meas: Measurement, ref: Reference) -> None:
         self._k = 0
-        open_loop_reset(self.state)
+        if self.params is not None:
+            open_loop_reset(self.params, self.state, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
 
     def update(self, meas: Measurement, ref: Reference) -> Command:
-        if self.kernel is not None:
-            params, times, values = self.kernel
-            valve, u, t = open_loop_update(params, times, values, self.state)
-            return Command(valve, u, {"program_time": t})
+        if self.params is not None:
+            out = self._out
+            valve, u = open_loop_update(self.params, self.state, out, 0.0, 0.0, 0.0, 0.0, 0.0,
+                                        0.0, 0.0, 0.0, 0.0)
+            return Command(valve, u, {"program_time": float(out[0])})
         t = self._k * self.period
         self._k += 1
         u = self.value(t)

@@ -188,7 +188,7 @@ def test_compiled_player_plays_the_program_and_a_custom_program_plays_in_python(
                               method="quadratic"),
                  SampledProgram(tuple(np.linspace(-1.5, 1.5, 77)), sample_time_s=1.7e-4)):
         ctrl = OpenLoopValve(T, prog)
-        assert ctrl.kernel is not None
+        assert ctrl.params is not None
         u, raw = play(ctrl, 150)
         expected = np.array([prog.value(k * T, T) for k in range(150)])
         np.testing.assert_array_equal(raw, expected)
@@ -203,7 +203,35 @@ def test_compiled_player_plays_the_program_and_a_custom_program_plays_in_python(
             return 100.0 * t
 
     ctrl = OpenLoopValve(T, Ramp())
-    assert ctrl.kernel is None
+    assert ctrl.params is None
     u, raw = play(ctrl, 200)
     np.testing.assert_array_equal(raw, 100.0 * (np.arange(200) * T))
     np.testing.assert_array_equal(u, np.clip(raw, -1, 1))
+
+
+def test_compiled_player_runs_inside_compiled_code():
+    """A compiled driver calls the same reset/update as the class (bit for bit)."""
+    import numba
+
+    from controllers.open_loop import N_STATE, TERMS, open_loop_reset, open_loop_update
+
+    @numba.njit
+    def run(params, n):
+        state = np.zeros(N_STATE)
+        out = np.zeros(len(TERMS))
+        res = np.empty((n, 3))
+        open_loop_reset(params, state, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+        for k in range(n):
+            valve, u = open_loop_update(params, state, out, 0.0, 0.0, 0.0, 0.0, 0.0,
+                                        0.0, 0.0, 0.0, 0.0)
+            res[k, 0], res[k, 1], res[k, 2] = valve, u, out[0]
+        return res
+
+    for prog in (ChirpProgram(5.0, 300.0, 1.3, 0.012, start_s=0.001, method="hyperbolic"),
+                 StepProgram(((0.001, 2.0), (0.003, -0.4))), SampledProgram((0.5, -3.0, 1.0))):
+        ctrl = OpenLoopValve(T, prog)
+        u, raw = play(ctrl, 160)
+        res = run(ctrl.params, 160)
+        np.testing.assert_array_equal(res[:, 0], u)
+        np.testing.assert_array_equal(res[:, 1], raw)
+        np.testing.assert_array_equal(res[:, 2], np.arange(160) * T)
