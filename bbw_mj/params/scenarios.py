@@ -6,16 +6,105 @@ A scenario is a force history F_p(t) in N over [0, duration] s.  Built-ins
 
 from __future__ import annotations
 
-import bisect
 import csv
 import math
 from dataclasses import dataclass
+from functools import cached_property
 from pathlib import Path
 
 import numpy as np
 
 from bbw_mj.errors import ParameterError
+from bbw_mj.jit import jit
 from bbw_mj.params.toml import read_toml
+
+# kinds (params[KIND]); any other kind name is read as ramps, as it always was
+RAMPS = 0
+SINE = 1
+TRACE = 2
+_KINDS = {"sine": SINE, "trace": TRACE}
+
+# params slots
+KIND = 0            #: RAMPS, SINE or TRACE
+SINE_MEAN = 1       #: N
+SINE_AMPLITUDE = 2  #: N
+SINE_FREQUENCY = 3  #: Hz
+SINE_START = 4      #: s
+SINE_FADE = 5       #: s, fade-in time max(1e-9 s, one period)
+N_POINTS = 6        #: n, breakpoints (ramps) or samples (trace); 0 for a sine
+TABLE = 7           #: times (s) at TABLE .. TABLE+n−1, then forces (N) at TABLE+n .. TABLE+2n−1
+
+
+def scenario_params(kind: str, times=(), forces=(), sine=()) -> np.ndarray:
+    """The read-only params array of :func:`scenario_force` for a scenario's fields."""
+    code = _KINDS.get(kind, RAMPS)
+    if code == SINE:
+        if len(sine) != 4:
+            raise ParameterError("sine", sine, "[mean N, amplitude N, frequency Hz > 0, start s]")
+        mean, amp, freq, start = (float(v) for v in sine)
+        p = np.array([code, mean, amp, freq, start, max(1e-9, 1.0 / freq), 0.0])
+    else:
+        n = len(times)
+        if n < 1 or n != len(forces):
+            raise ParameterError("times/forces", f"{n}/{len(forces)} values",
+                                 "one or more (time, force) pairs of equal length")
+        p = np.array([code, 0.0, 0.0, 0.0, 0.0, 0.0, n, *map(float, times), *map(float, forces)])
+    p.flags.writeable = False
+    return p
+
+
+@jit
+def scenario_force(params, t):
+    """F_p(t), N, of the scenario ``params`` (:func:`scenario_params`) at t s.
+
+    Sine: 0 before the start, then mean and sine faded in together by a raised
+    cosine over one period.  Ramps and traces: the first force up to the first
+    time, the last from the last time on; between neighbours t_i <= t < t_i+1,
+    with x = (t − t_i)/(t_i+1 − t_i): a raised-cosine ramp
+    F_i + (F_i+1 − F_i)·(1 − cos πx)/2 (ramps) or linear F_i + x·(F_i+1 − F_i) (traces).
+    """
+    kind = params[KIND]
+    if kind == SINE:
+        start = params[SINE_START]
+        if t < start:
+            return 0.0
+        ramp = (t - start) / params[SINE_FADE]
+        if 0.0 > ramp:                               # min(max(ramp, 0), 1) as Python's
+            ramp = 0.0
+        if 1.0 < ramp:
+            ramp = 1.0
+        shaped = 0.5 - 0.5 * math.cos(math.pi * ramp)
+        return (shaped * params[SINE_MEAN] + shaped * params[SINE_AMPLITUDE]
+                * math.sin(2 * math.pi * params[SINE_FREQUENCY] * (t - start)))
+    n = int(params[N_POINTS])
+    f = TABLE + n                                    # forces follow the times
+    if t <= params[TABLE]:
+        return params[f]
+    if t >= params[f - 1]:
+        return params[f + n - 1]
+    lo, hi = 0, n                                    # bisect_right: t_i <= t < t_i+1
+    while lo < hi:
+        mid = (lo + hi) // 2
+        if t < params[TABLE + mid]:
+            hi = mid
+        else:
+            lo = mid + 1
+    i = min(lo - 1, n - 2)                           # (t NaN: the last interval, NaN out)
+    t0, t1 = params[TABLE + i], params[TABLE + i + 1]
+    f0, f1 = params[f + i], params[f + i + 1]
+    x = (t - t0) / (t1 - t0)
+    if kind == TRACE:
+        return f0 + x * (f1 - f0)
+    return f0 + (f1 - f0) * (0.5 - 0.5 * math.cos(math.pi * x))
+
+
+@jit
+def scenario_forces(params, t):
+    """:func:`scenario_force` at every element of the 1-D array t, s."""
+    out = np.empty(t.shape[0])
+    for k in range(t.shape[0]):
+        out[k] = scenario_force(params, t[k])
+    return out
 
 
 @dataclass(frozen=True)
@@ -32,45 +121,26 @@ class Scenario:
     source: str = ""                      #: file it was read from, if any
 
     def force(self, t):
-        """F_p at time(s) t, N (0 before the first and held after the last breakpoint)."""
+        """F_p at time(s) t, N (0 before the first and held after the last breakpoint).
+
+        Ramps and sines: :func:`scenario_force` at every element (the same
+        numbers as :meth:`force_at`); traces: ``numpy.interp`` (equal to
+        :meth:`force_at` within a few ulp: its slope form rounds differently).
+        """
         t = np.asarray(t, dtype=float)
-        if self.kind == "sine":
-            mean, amp, freq, start = self.sine
-            ramp = np.clip((t - start) / max(1e-9, 1.0 / freq), 0.0, 1.0)
-            shaped = 0.5 - 0.5 * np.cos(np.pi * ramp)  # fade in over one period
-            return np.where(t < start, 0.0,
-                            shaped * mean + shaped * amp * np.sin(2 * np.pi * freq * (t - start)))
-        ts, fs = np.asarray(self.times), np.asarray(self.forces)
-        if self.kind == "trace":
-            return np.interp(t, ts, fs)
-        i = np.clip(np.searchsorted(ts, t, side="right") - 1, 0, len(ts) - 2)
-        t0, t1 = ts[i], ts[i + 1]
-        x = np.clip((t - t0) / np.where(t1 > t0, t1 - t0, 1.0), 0.0, 1.0)
-        out = fs[i] + (fs[i + 1] - fs[i]) * (0.5 - 0.5 * np.cos(np.pi * x))
-        out = np.where(t <= ts[0], fs[0], out)
-        return np.where(t >= ts[-1], fs[-1], out)
+        params = self.params
+        if params[KIND] == TRACE:
+            return np.interp(t, self.times, self.forces)
+        return scenario_forces(params, t.ravel()).reshape(t.shape)
 
     def force_at(self, t: float) -> float:
-        """Scalar F_p(t), N: :meth:`force` in plain floats (the loop calls it twice a period)."""
-        t = float(t)
-        if self.kind == "sine":
-            mean, amp, freq, start = self.sine
-            if t < start:
-                return 0.0
-            ramp = min(max((t - start) / max(1e-9, 1.0 / freq), 0.0), 1.0)
-            shaped = 0.5 - 0.5 * math.cos(math.pi * ramp)
-            return shaped * mean + shaped * amp * math.sin(2 * math.pi * freq * (t - start))
-        ts, fs = self.times, self.forces
-        if t <= ts[0]:
-            return float(fs[0])
-        if t >= ts[-1]:
-            return float(fs[-1])
-        i = bisect.bisect_right(ts, t) - 1           # ts[i] <= t < ts[i + 1]
-        t0, t1, f0, f1 = ts[i], ts[i + 1], fs[i], fs[i + 1]
-        x = (t - t0) / (t1 - t0)
-        if self.kind == "trace":
-            return float(f0 + x * (f1 - f0))
-        return float(f0 + (f1 - f0) * (0.5 - 0.5 * math.cos(math.pi * x)))
+        """Scalar F_p(t), N: :func:`scenario_force` (the loop calls it twice a period)."""
+        return scenario_force(self.params, float(t))
+
+    @cached_property
+    def params(self) -> np.ndarray:
+        """The read-only params array of :func:`scenario_force` (built once)."""
+        return scenario_params(self.kind, self.times, self.forces, self.sine)
 
     def to_table(self) -> dict:
         """The scenario as a TOML-ready table (attached to logs)."""
