@@ -49,10 +49,12 @@ KIND_STEPS, KIND_SAMPLED, KIND_CHIRP = 0, 1, 2
 CHIRP_METHODS = ("linear", "quadratic", "logarithmic", "hyperbolic")
 #: params slots: kind; the player's period (s; 0 in a program's own params); start_s;
 #: sample_time_s (0: the period); chirp f0, f1 (Hz), amplitude, duration (s), offset,
-#: method, log(f1/f0) (numpy's, as scipy computes it); the table's length n; from
-#: P_TABLE the table: steps' n times then n values, or the n samples.
+#: method, log(f1/f0) (numpy's, as scipy computes it), the exponent 2.0 (read at run
+#: time, so that t1² is the C library's pow as in scipy: a literal 2.0 is folded into
+#: t1·t1, which differs in about 0.1 % of inputs); the table's length n; from P_TABLE
+#: the table: steps' n times then n values, or the n samples.
 (P_KIND, P_PERIOD, P_START, P_SAMPLE_TIME, P_F0, P_F1, P_AMPLITUDE, P_DURATION, P_OFFSET,
- P_METHOD, P_LOG_RATIO, P_TABLE_SIZE, P_TABLE) = range(13)
+ P_METHOD, P_LOG_RATIO, P_TWO, P_TABLE_SIZE, P_TABLE) = range(14)
 #: state slot of the player: samples since reset (k, a whole number).
 S_SAMPLE = 0
 N_STATE = 1
@@ -64,16 +66,17 @@ CHIRP_PHI = -90.0 * (math.pi / 180.0)
 
 
 @jit
-def chirp_phase(tau, f0, t1, f1, method, log_ratio):
+def chirp_phase(tau, f0, t1, f1, method, log_ratio, two):
     """Phase of scipy.signal.chirp (vertex_zero) at τ, rad: its ``_chirp_phase`` formulas.
 
-    ``method`` indexes :data:`CHIRP_METHODS`; ``log_ratio`` = log(f1/f0) (logarithmic).
+    ``method`` indexes :data:`CHIRP_METHODS`; ``log_ratio`` = log(f1/f0) (logarithmic);
+    ``two`` = 2.0 (the quadratic's t1², see :data:`P_TWO`).
     """
     if method == 0:
         beta = (f1 - f0) / t1
         return 2 * math.pi * (f0 * tau + 0.5 * beta * tau * tau)
     if method == 1:
-        beta = (f1 - f0) / (t1 ** 2.0)
+        beta = (f1 - f0) / (t1 ** two)
         return 2 * math.pi * (f0 * tau + beta * tau ** 3.0 / 3)
     if f0 == f1:
         return 2 * math.pi * f0 * tau
@@ -106,7 +109,7 @@ def program_value(params, t, period):
     tau = 0.0 if tau < 0.0 else tau
     tau = duration if duration < tau else tau
     phase = chirp_phase(tau, params[P_F0], duration, params[P_F1], int(params[P_METHOD]),
-                        params[P_LOG_RATIO])
+                        params[P_LOG_RATIO], params[P_TWO])
     return params[P_OFFSET] + params[P_AMPLITUDE] * math.cos(phase + CHIRP_PHI)
 
 
@@ -136,6 +139,7 @@ def _params(kind: int, table=(), **slots) -> np.ndarray:
     table = np.asarray(table, dtype=float).ravel()
     p = np.zeros(P_TABLE + table.size)
     p[P_KIND] = kind
+    p[P_TWO] = 2.0
     for name, value in slots.items():
         p[globals()["P_" + name.upper()]] = value
     p[P_TABLE:] = table
