@@ -143,3 +143,77 @@ def test_scalar_fast_path_equals_the_vector_form(reference_testbed):
     s = np.array([kin.piston_derivatives(float(x), 0.3, 2.0, -5.0) for x in phi]).T
     np.testing.assert_allclose(s, np.array(kin.piston_derivatives(phi, 0.3, 2.0, -5.0)),
                                rtol=1e-14)
+
+
+# ------------------------------------------------------------------ compiled path
+
+
+def test_hypot_is_cpythons_math_hypot_bit_for_bit():
+    """linkage.hypot (plain and compiled) rounds as math.hypot does (not as the C library's)."""
+    import math
+
+    from bbw_mj import linkage
+    rng = np.random.default_rng(17)
+    n = 20000
+    a = np.concatenate([rng.uniform(-0.3, 0.3, n), rng.normal(size=n) * 10.0 ** rng.uniform(-300, 300, n),
+                        [0.0, -0.0, 5e-324, 1e-310, 1.7976931348623157e308, math.inf, 3.0]])
+    b = np.concatenate([rng.uniform(-0.3, 0.3, n), rng.normal(size=n) * 10.0 ** rng.uniform(-300, 300, n),
+                        [0.0, 1e-310, 5e-324, 1e-310, 1.7976931348623157e308, 1.0, 4.0]])
+    want = [math.hypot(x, y) for x, y in zip(a.tolist(), b.tolist())]
+    assert [linkage.hypot(x, y) for x, y in zip(a.tolist(), b.tolist())] == want
+    assert [linkage.SCALAR.hypot(x, y) for x, y in zip(a.tolist(), b.tolist())] == want
+    assert math.isnan(linkage.SCALAR.hypot(math.nan, 1.0))
+    assert linkage.SCALAR.hypot(math.nan, math.inf) == math.inf
+
+
+def test_compiled_terms_equal_the_math_module_form():
+    """terms_scalar (terms with m = SCALAR, compiled) = terms(…, math), bit for bit."""
+    import math
+
+    from bbw_mj import linkage
+    for tb in random_geometries(20, seed=5):
+        g = tb.geometry
+        cx, cz = linkage.mount(g.r1, g.alpha, g.l_c0)
+        for phi in np.linspace(-0.05, g.phi_max + 0.05, 97).tolist():
+            want = linkage.terms(phi, g.r1, cx, cz, math)
+            assert linkage.terms_scalar(phi, g.r1, cx, cz) == want
+            assert linkage.third_derivative_scalar(*want[:3]) == linkage.third_derivative(*want[:3])
+
+
+def test_compiled_kinematics_equal_the_methods(reference_testbed):
+    """kin_*(params, …) = the LeverKinematics methods' float path, bit for bit."""
+    from bbw_mj.physics import kinematics as K
+    rng = np.random.default_rng(3)
+    for tb in [reference_testbed, *random_geometries(6, seed=11)]:
+        kin = LeverKinematics.from_testbed(tb)
+        p = kin.params_array
+        assert not p.flags.writeable and p[K.KIN_TWO] == 2.0 and p[K.KIN_THREE] == 3.0
+        for phi in rng.uniform(0.0, tb.geometry.phi_max, 60).tolist():
+            rates = (rng.normal(), rng.normal() * 30.0, rng.normal() * 1e3)
+            assert K.kin_terms(p, phi) == kin._terms_math(phi)
+            assert K.kin_piston_position(p, phi) == kin.piston_position(phi)
+            assert K.kin_jacobian(p, phi) == kin.jacobian(phi)
+            assert K.kin_jacobian_derivatives(p, phi) == kin.jacobian_derivatives(phi)
+            assert K.kin_piston_derivatives(p, phi, *rates) == kin.piston_derivatives(phi, *rates)
+            assert K.kin_effective_mass(p, phi) == kin.effective_mass(phi)
+            assert K.kin_effective_mass_paper(p, phi) == kin.effective_mass_paper(phi)
+            h = 1e-5                                 # the method's Python form, by hand
+            mp, mm = (kin._mass_of_terms(kin._terms_math(phi + h)),
+                      kin._mass_of_terms(kin._terms_math(phi - h)))
+            J, J1, _ = kin.jacobian_derivatives(phi)
+            want = K.mass_slopes(kin.effective_mass(phi), mp, mm, J, J1, h)
+            assert K.kin_effective_mass_derivatives(p, phi, h) == want
+            assert kin.effective_mass_derivatives(phi) == want
+
+
+def test_piston_motion_is_the_chain_rule_by_hand(reference_testbed):
+    """The shared equation with CPython's powers: s̈ = J·φ̈ + J'·φ̇², s⃛ = J·φ⃛ + 3J'φ̇φ̈ + J''φ̇³."""
+    from bbw_mj.physics.kinematics import piston_motion
+    kin = LeverKinematics.from_testbed(reference_testbed)
+    phi, pd, pdd, pddd = 0.21, -0.7, 13.0, -450.0
+    J, J1, J2 = kin.jacobian_derivatives(phi)
+    d = kin.eye_to_eye(phi)
+    want = (d - kin.closed_length, J * pd, J * pdd + J1 * pd ** 2,
+            J * pddd + 3.0 * J1 * pd * pdd + J2 * pd ** 3)
+    assert piston_motion(d, J, J1, J2, kin.closed_length, pd, pdd, pddd) == want
+    assert kin.piston_derivatives(phi, pd, pdd, pddd) == want

@@ -57,3 +57,25 @@ def test_filter_order_needs_jerk():
     with pytest.raises(ValueError, match="jerk"):
         ReferenceGenerator(load_feel_profile("conventional"),
                            LeverKinematics.from_testbed(load_testbed()), 1e-4, filter_order=3)
+
+
+def test_compiled_sample_equals_the_python_blocks():
+    """reference_step (one compiled call) = feel.step → svf.step → piston_derivatives, bit for bit."""
+    from bbw_mj.params.testbed import load_testbed
+    kin = LeverKinematics.from_testbed(load_testbed())
+    rng = np.random.default_rng(2)
+    for feel in ("conventional", "soft-long"):
+        for order in (4, 6):
+            a = ReferenceGenerator(load_feel_profile(feel), kin, 1e-4, filter_order=order)
+            b = ReferenceGenerator(load_feel_profile(feel), kin, 1e-4, filter_order=order)
+            b._compiled = False                      # the blocks called one by one from Python
+            sc = BUILTIN["fast-apply"]
+            for x in np.arange(0.0, 0.5, 1e-4).tolist():
+                f = sc.force_at(x) + 10.0 * rng.normal()
+                ra, rb = a.step(f), b.step(f)
+                assert ra == rb
+            assert np.array_equal(a.svf.state, b.svf.state) and not a.svf.state.flags.writeable
+            assert a.feel.travel_m == b.feel.travel_m and a.feel.phase == b.feel.phase
+            assert all(type(v) is float for v in (ra.travel, *ra.travel_f, *ra.piston))
+    with pytest.raises(ValueError):
+        a.step(float("nan"))

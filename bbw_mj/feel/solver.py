@@ -38,7 +38,7 @@ from bbw_mj.jit import jit
 __all__ = ["PedalFeel", "apply_threshold", "release_threshold", "static_curves",
            "quasi_static_travel", "simulate_feel", "pedal_feel_params", "pedal_feel_state",
            "pedal_feel_step", "pedal_feel_reset", "feel_kernel", "feel_threshold",
-           "PHASE_APPLY", "PHASE_RELEASE", "PHASE_STICK", "PHASE_NAMES"]
+           "PHASE_APPLY", "PHASE_RELEASE", "PHASE_STICK", "PHASE_NAMES", "check_step_inputs"]
 
 #: Absolute travel tolerance of the per-step root (m); Newton converges
 #: quadratically, so the accepted root is far more accurate than this.
@@ -324,7 +324,8 @@ def _simulate(params, state, force, dt, s, v, ph):
         s[k], v[k], ph[k] = pedal_feel_step(params, state, force[k], dt)
 
 
-def _check_step(force_N: Any, dt_s: Any) -> tuple[float, float]:
+def check_step_inputs(force_N: Any, dt_s: Any) -> tuple[float, float]:
+    """(F, dt) as floats, or ValueError unless F is finite and dt > 0 (what the step needs)."""
     F = float(force_N)
     dt = float(dt_s)
     if not (dt > 0.0 and dt < math.inf) or F != F or F in (math.inf, -math.inf):
@@ -388,7 +389,7 @@ class PedalFeel:
     # ----------------------------------------------------------------- step
     def step(self, force_N: float, dt_s: float) -> tuple[float, float]:
         """Advance by ``dt_s`` (s) under pad force ``force_N`` (N); return (s m, ṡ m/s)."""
-        F, dt = _check_step(force_N, dt_s)
+        F, dt = check_step_inputs(force_N, dt_s)
         s, v, _ = pedal_feel_step(self.params_array, self.state_array, F, dt)
         return s, v
 
@@ -407,11 +408,11 @@ def simulate_feel(profile: FeelProfile, force_N: Any, dt_s: float,
     ph = np.empty(f.size, dtype=np.int8)
     if f.ndim != 1:
         for fk in f.tolist():              # what PedalFeel.step says to a non-number
-            _check_step(fk, dt_s)
+            check_step_inputs(fk, dt_s)
     if f.size:                             # PedalFeel.step's checks, before any step
-        _check_step(f[0], dt_s)
+        check_step_inputs(f[0], dt_s)
         bad = ~np.isfinite(f)
         if bad.any():
-            _check_step(f[int(np.argmax(bad))], dt_s)
+            check_step_inputs(f[int(np.argmax(bad))], dt_s)
         _simulate(pf.params_array, pf.state_array, np.ascontiguousarray(f), float(dt_s), s, v, ph)
     return s, v, ph

@@ -327,8 +327,18 @@ class StateVariableFilter(_HoldFilter):
 
     @property
     def state(self) -> np.ndarray:
-        """[y, y', …, y^(order−1)] after the last step (read-only array)."""
-        return self._x
+        """[y, y', …, y^(order−1)] after the last step (read-only array).
+
+        The array ``step`` returned, unless compiled code has stepped
+        ``state_array`` since (then a fresh read-only copy of it).
+        """
+        x = self._x
+        now = self.state_array[SVF_X:SVF_X + self.order]
+        if not np.array_equal(x, now):
+            x = now.copy()
+            x.flags.writeable = False
+            self._x = x
+        return x
 
     def reset(self, value: float = 0.0) -> np.ndarray:
         """Start at rest at ``value``: y = value, all derivatives 0 (also the held input)."""
