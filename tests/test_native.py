@@ -56,3 +56,27 @@ def test_embedded_fields_are_found_and_shared(reference_testbed):
         ctypes.c_int32.from_address(a).value = 40 + w
         assert data.warning[w].number == 40 + w and a not in seen
         seen.add(a)
+
+
+def test_efc_rows_read_through_the_struct(reference_testbed):
+    """The seal friction summed from the efc rows located in mjData (compiled) equals
+    the sum over the bindings' efc arrays, while the rows change step by step."""
+    from bbw_mj.rig.accessor import _FRICTION_DOF, Rig
+    model = build_model(reference_testbed)
+    data = mujoco.MjData(model)
+    rig = Rig(model, data, reference_testbed)
+    plant = HydraulicCylinder(model, reference_testbed)
+    with hydraulics_installed(plant, data=data):
+        rig.reset_to_rest()
+        counts = set()
+        for k in range(200):
+            data.ctrl[plant.actuator_id] = -0.3 if k < 100 else 0.25
+            rig.apply_pad_force(100.0 + k)
+            mujoco.mj_step(model, data, nstep=10)
+            n, dof = data.nefc, rig.index.piston_dof
+            want = float(data.qfrc_damper[dof]) + sum(
+                f for t, i, f in zip(data.efc_type[:n], data.efc_id[:n], data.efc_force[:n])
+                if t == _FRICTION_DOF and i == dof)
+            assert rig.seal_friction() == want
+            counts.add(n)
+    assert rig.seal_friction() != float(data.qfrc_damper[rig.index.piston_dof])

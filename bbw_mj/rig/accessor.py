@@ -15,9 +15,14 @@ from dataclasses import dataclass
 from typing import Callable
 
 import mujoco
+import numba
+import numpy as np
 
 from bbw_mj.errors import SimulationDiverged
+from bbw_mj.jit import jit
 from bbw_mj.params.testbed import Testbed
+from bbw_mj.rig.native import (EFC_FORCE, EFC_ID, EFC_N, EFC_TYPE, as_pointer, efc_offsets,
+                               warning_number_address)
 
 
 @dataclass(frozen=True)
@@ -71,6 +76,77 @@ _FATAL_WARNINGS = tuple(int(w) for w in (mujoco.mjtWarning.mjWARN_BADQACC,
                                          mujoco.mjtWarning.mjWARN_BADCTRL))
 
 
+#: Codes of :func:`state_code` beyond the fatal warnings (0 … len(_FATAL_WARNINGS) − 1).
+STATE_OK = -1
+STATE_NONFINITE = len(_FATAL_WARNINGS)
+STATE_PRESSURE = STATE_NONFINITE + 1
+STATE_STROKE = STATE_NONFINITE + 2
+STATE_SPEED = STATE_NONFINITE + 3
+
+
+@jit
+def push_pad(xfrc, site_xmat, pad_body, pad_site, force_N):
+    """The driver's push ``force_N`` N on the pad, perpendicular to the lever (site x axis)."""
+    xfrc[pad_body, 0] = force_N * site_xmat[pad_site, 0]
+    xfrc[pad_body, 1] = force_N * site_xmat[pad_site, 3]
+    xfrc[pad_body, 2] = force_N * site_xmat[pad_site, 6]
+
+
+@jit
+def seal_friction_force(data_address, efc, qfrc_damper, dof):
+    """Seal friction on the piston along +s_k in the last step, N (eq. 3 in the plant):
+    joint damping plus the frictionloss constraint force of ``dof`` (efc rows read
+    through the offsets of :func:`bbw_mj.rig.native.efc_offsets`)."""
+    force = qfrc_damper[dof]
+    base = np.uint64(data_address)
+    n = numba.carray(as_pointer(base + np.uint64(efc[EFC_N])), (1,), np.int32)[0]
+    if n > 0:
+        heads = numba.carray(as_pointer(base + np.uint64(efc[EFC_TYPE])), (1,), np.uint64)
+        types = numba.carray(as_pointer(heads[0]), (n,), np.int32)
+        heads = numba.carray(as_pointer(base + np.uint64(efc[EFC_ID])), (1,), np.uint64)
+        ids = numba.carray(as_pointer(heads[0]), (n,), np.int32)
+        heads = numba.carray(as_pointer(base + np.uint64(efc[EFC_FORCE])), (1,), np.uint64)
+        forces = numba.carray(as_pointer(heads[0]), (n,), np.float64)
+        for i in range(n):
+            if types[i] == _FRICTION_DOF and ids[i] == dof:
+                force += forces[i]
+    return force
+
+
+@jit
+def gap_between(site_xpos, a, b):
+    """Distance between sites a and b, m."""
+    dx = site_xpos[a, 0] - site_xpos[b, 0]
+    dy = site_xpos[a, 1] - site_xpos[b, 1]
+    dz = site_xpos[a, 2] - site_xpos[b, 2]
+    return math.sqrt(dx * dx + dy * dy + dz * dz)
+
+
+@jit
+def state_code(warnings, act, qpos, qvel, a, sq, sd, p_max, s_hi):
+    """STATE_OK, or why the state is not physical: the index of a fatal MuJoCo warning
+    whose counter (``warnings``: int32 addresses) is set, STATE_NONFINITE,
+    STATE_PRESSURE (above p_max Pa), STATE_STROKE (beyond the stroke ± 1 mm) or
+    STATE_SPEED (above 100 m/s)."""
+    for i in range(warnings.shape[0]):
+        if numba.carray(as_pointer(warnings[i]), (1,), np.int32)[0]:
+            return i
+    p1, p2 = act[a], act[a + 1]
+    s, v = qpos[sq], qvel[sd]
+    # A sum is finite only if every term is (an overflow to inf is a divergence too).
+    # The other coordinates need no check: MuJoCo resets a non-finite qpos or qvel
+    # and raises one of the warnings.
+    if not math.isfinite(p1 + p2 + s + v):
+        return STATE_NONFINITE
+    if p1 > p_max or p2 > p_max:
+        return STATE_PRESSURE
+    if not (-1e-3 <= s <= s_hi):
+        return STATE_STROKE
+    if abs(v) > 100.0:
+        return STATE_SPEED
+    return STATE_OK
+
+
 class Rig:
     """Named quantities of a testbed compiled into ``model`` and stepped in ``data``.
 
@@ -86,8 +162,11 @@ class Rig:
         self._xfrc, self._site_xmat, self._site_xpos = (data.xfrc_applied, data.site_xmat,
                                                         data.site_xpos)
         self._qfrc_damper = data.qfrc_damper
-        # The warning counters MuJoCo raises when it resets the state (live views).
-        self._fatal = tuple((w, data.warning[w]) for w in _FATAL_WARNINGS)
+        #: Addresses of the counters of the warnings MuJoCo raises when it resets the
+        #: state (uint64, for :func:`state_code`).
+        self.warning_addresses = np.array([data._address + o for o in _warning_offsets(data)],
+                                          dtype=np.uint64)
+        self._efc = None
         self._pad_body, self._pad_site = idx.pad_body, idx.pad_site
         self._eye, self._end = idx.rod_eye_site, idx.rod_end_site
         self._sq, self._sd, self._a = idx.piston_qpos, idx.piston_dof, idx.cylinder_act
@@ -109,31 +188,23 @@ class Rig:
 
     def apply_pad_force(self, force_N: float) -> None:
         """Push the pad with ``force_N`` perpendicular to the lever (site x axis)."""
-        m = self._site_xmat[self._pad_site]
-        xfrc, b = self._xfrc, self._pad_body
-        xfrc[b, 0] = force_N * m[0]
-        xfrc[b, 1] = force_N * m[3]
-        xfrc[b, 2] = force_N * m[6]
+        push_pad(self._xfrc, self._site_xmat, self._pad_body, self._pad_site, force_N)
+
+    @property
+    def efc(self) -> np.ndarray:
+        """Where mjData keeps its constraint rows (:func:`bbw_mj.rig.native.efc_offsets`)."""
+        if self._efc is None:
+            self._efc = _efc_offsets(self.data)
+        return self._efc
 
     def seal_friction(self) -> float:
         """Seal friction on the piston along +s_k in the last step, N (eq. 3 in the plant):
         joint damping (viscous a_f·ṡ) plus the frictionloss constraint force (Coulomb, sticking)."""
-        dof = self._sd
-        force = float(self._qfrc_damper[dof])
-        data = self.data
-        n = data.nefc
-        if n:        # a handful of rows: plain Python beats numpy masks here
-            types, ids = data.efc_type[:n].tolist(), data.efc_id[:n].tolist()
-            forces = data.efc_force[:n].tolist()
-            for ty, i, f in zip(types, ids, forces):
-                if ty == _FRICTION_DOF and i == dof:
-                    force += f
-        return force
+        return seal_friction_force(self.data._address, self.efc, self._qfrc_damper, self._sd)
 
     def loop_gap(self) -> float:
         """Distance between rod eye and rod end, m (the loop-closure residual)."""
-        xpos = self._site_xpos
-        return math.dist(xpos[self._eye].tolist(), xpos[self._end].tolist())
+        return gap_between(self._site_xpos, self._eye, self._end)
 
     def state(self) -> dict[str, float]:
         """Piston position s_k m and velocity v_k m/s, chamber pressures p1, p2 Pa, pedal angle rad."""
@@ -145,26 +216,38 @@ class Rig:
     def check_state(self, t: float) -> None:
         """Raise :class:`SimulationDiverged` at time ``t`` s on a non-finite or
         non-physical state, or after MuJoCo reset the state."""
-        for w, stat in self._fatal:
-            if stat.number:
-                raise SimulationDiverged(t, f"MuJoCo {mujoco.mjtWarning(w).name} (it reset the "
-                                         f"state)", self.state())
-        a, act = self._a, self._act
-        p1, p2 = act[a], act[a + 1]
-        s, v = self._qpos[self._sq], self._qvel[self._sd]
-        # A sum is finite only if every term is (an overflow to inf is a divergence too).
-        # The other coordinates need no check: MuJoCo resets a non-finite qpos or qvel
-        # and raises one of the warnings above.
-        finite = math.isfinite(p1 + p2 + s + v)
-        p_max, s_hi = self.p_max, self._s_hi
-        if finite and p1 <= p_max and p2 <= p_max and -1e-3 <= s <= s_hi and abs(v) <= 100.0:
-            return
-        if not finite:
+        code = state_code(self.warning_addresses, self._act, self._qpos, self._qvel, self._a,
+                          self._sq, self._sd, self.p_max, self._s_hi)
+        if code != STATE_OK:
+            raise self.divergence(t, code)
+
+    def divergence(self, t: float, code: int) -> SimulationDiverged:
+        """The :class:`SimulationDiverged` of a :func:`state_code` at time ``t`` s."""
+        if code < len(_FATAL_WARNINGS):
+            what = f"MuJoCo {mujoco.mjtWarning(_FATAL_WARNINGS[code]).name} (it reset the state)"
+        elif code == STATE_NONFINITE:
             what = "non-finite state"
-        elif p1 > p_max or p2 > p_max:
-            what = f"chamber pressure above {p_max / 1e5:g} bar"
-        elif not -1e-3 <= s <= s_hi:
+        elif code == STATE_PRESSURE:
+            what = f"chamber pressure above {self.p_max / 1e5:g} bar"
+        elif code == STATE_STROKE:
             what = "piston more than 1 mm beyond its end stops"
         else:
             what = "piston speed above 100 m/s"
-        raise SimulationDiverged(t, what, self.state())
+        return SimulationDiverged(t, what, self.state())
+
+
+_OFFSETS: dict[str, tuple] = {}
+
+
+def _warning_offsets(data) -> tuple:
+    """Offsets of the fatal warnings' counters in mjData (the same for every mjData)."""
+    if "warnings" not in _OFFSETS:
+        _OFFSETS["warnings"] = tuple(warning_number_address(data, w) - data._address
+                                     for w in _FATAL_WARNINGS)
+    return _OFFSETS["warnings"]
+
+
+def _efc_offsets(data) -> np.ndarray:
+    if "efc" not in _OFFSETS:
+        _OFFSETS["efc"] = efc_offsets(data)
+    return _OFFSETS["efc"]

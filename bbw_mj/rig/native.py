@@ -15,6 +15,7 @@ import glob
 import os
 
 import mujoco
+import numpy as np
 from llvmlite import ir
 from numba import types
 from numba.core import cgutils
@@ -82,7 +83,6 @@ def field_address(struct_address: int, size_bytes: int, get, set_, dtype) -> int
     the first ``size_bytes`` whose content follows both is the field; the
     original value is restored.  Raises OSError if no single offset matches.
     """
-    import numpy as np
     width = np.dtype(dtype).itemsize
     view = np.ctypeslib.as_array((ctypes.c_char * (size_bytes - size_bytes % width))
                                  .from_address(struct_address)).view(dtype)
@@ -135,3 +135,29 @@ def warning_number_address(data, warning: int) -> int:
         w.number = v
     span = pointer_field_offset(data._address, data.qpos.ctypes.data)
     return field_address(data._address, span, lambda: w.number, set_, "int32")
+
+
+#: Slots of :func:`efc_offsets`: where mjData keeps the constraint rows.
+EFC_N, EFC_TYPE, EFC_ID, EFC_FORCE = range(4)
+
+
+def efc_offsets(data) -> np.ndarray:
+    """Offsets in the mjData struct of ``nefc`` (int32) and of the pointers to
+    ``efc_type``, ``efc_id``, ``efc_force`` (which move as the arena is refilled each
+    step): compiled code reads the constraint rows through them.  ``data`` must hold
+    at least one constraint row (the rig's loop closure always does)."""
+    if data.nefc < 1:
+        raise OSError("no constraint rows to locate the efc arrays by")
+    span = pointer_field_offset(data._address, data.qpos.ctypes.data)
+    ints = np.ctypeslib.as_array((ctypes.c_int32 * (span // 4)).from_address(data._address))
+    pattern = np.array([data.ne, data.nf, data.nl, data.nefc], dtype=np.int32)
+    windows = np.lib.stride_tricks.sliding_window_view(ints, 4)
+    hits = np.flatnonzero((windows == pattern).all(axis=1))
+    if len(hits) != 1:
+        raise OSError("cannot locate mjData.nefc")
+    out = np.empty(4, dtype=np.int64)
+    out[EFC_N] = 4 * (int(hits[0]) + 3)
+    out[EFC_TYPE] = pointer_field_offset(data._address, data.efc_type.ctypes.data)
+    out[EFC_ID] = pointer_field_offset(data._address, data.efc_id.ctypes.data)
+    out[EFC_FORCE] = pointer_field_offset(data._address, data.efc_force.ctypes.data)
+    return out
