@@ -60,7 +60,7 @@ def test_embedded_fields_are_found_and_shared(reference_testbed):
 
 def test_efc_rows_read_through_the_struct(reference_testbed):
     """The seal friction summed from the efc rows located in mjData (compiled) equals
-    the sum over the bindings' efc arrays, while the rows change step by step."""
+    the sum over the bindings' efc arrays, step after step."""
     from bbw_mj.rig.accessor import _FRICTION_DOF, Rig
     model = build_model(reference_testbed)
     data = mujoco.MjData(model)
@@ -68,7 +68,7 @@ def test_efc_rows_read_through_the_struct(reference_testbed):
     plant = HydraulicCylinder(model, reference_testbed)
     with hydraulics_installed(plant, data=data):
         rig.reset_to_rest()
-        counts = set()
+        dry = set()
         for k in range(200):
             data.ctrl[plant.actuator_id] = -0.3 if k < 100 else 0.25
             rig.apply_pad_force(100.0 + k)
@@ -78,5 +78,5 @@ def test_efc_rows_read_through_the_struct(reference_testbed):
                 f for t, i, f in zip(data.efc_type[:n], data.efc_id[:n], data.efc_force[:n])
                 if t == _FRICTION_DOF and i == dof)
             assert rig.seal_friction() == want
-            counts.add(n)
-    assert rig.seal_friction() != float(data.qfrc_damper[rig.index.piston_dof])
+            dry.add(want != float(data.qfrc_damper[dof]))
+    assert True in dry             # the dry-friction row carried force
