@@ -32,6 +32,20 @@ where d is a slowly varying unmodelled acceleration (seal sticking, parameter
 error) — and Ḟ_p from a 2nd-order derivative filter.  The strain gauge sits
 between pad and lever, so the model mass behind it excludes the pad:
 I_lever = I_pedal − m_pad·r2².
+
+Compiled (:mod:`bbw_mj.jit`): the per-sample law is :func:`fl_reset` /
+:func:`fl_update` on a read-only ``params`` array (:func:`fl_params`: the
+controller model's constants, gains, observer gains, the prediction horizon,
+the pad-force filter's and the kinematics' params; slots ``P_*``) and a
+``state`` array (observer, last model acceleration, filter; slots ``S_*``),
+writing the logged terms into ``out`` in :data:`TERMS` order; the pieces
+:func:`fl_mass_terms`, :func:`fl_acceleration`, :func:`fl_inverse` and
+:func:`fl_bulk_modulus` are compiled too.  :class:`FeedbackLinearizingController`
+calls them (and so would a compiled loop): bit-identical to the Python law it
+replaced.  Powers that CPython evaluates with the C library's pow (v³, and the
+squares of the mass derivatives) take their exponent from the kinematics'
+params (KIN_THREE, KIN_TWO), as numba would fold a literal exponent into
+products that round differently.
 """
 
 from __future__ import annotations
@@ -41,15 +55,32 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from numba.extending import register_jitable
 
 from bbw_mj.errors import ParameterError
+from bbw_mj.jit import jit
 from bbw_mj.params.fields import check_fields, option, quantity
 from bbw_mj.params.testbed import Testbed
-from bbw_mj.physics.filters import DerivativeFilter
-from bbw_mj.physics.hydraulics import bulk_modulus, orifice
-from bbw_mj.physics.kinematics import LeverKinematics
+from bbw_mj.physics import hydraulics
+from bbw_mj.physics.filters import (
+    DerivativeFilter,
+    derivative_filter_reset,
+    derivative_filter_step,
+)
+from bbw_mj.physics.kinematics import (
+    KIN_R2,
+    KIN_THREE,
+    KIN_TWO,
+    LeverKinematics,
+    kin_effective_mass_derivatives,
+    kin_effective_mass_paper,
+    kin_jacobian,
+    kin_jacobian_derivatives,
+    kin_piston_position,
+    mass_slopes,
+)
 from bbw_mj.signals import Command, Measurement, Reference
-from controllers.base import saturate
+from controllers.base import saturate_compiled
 
 
 @dataclass(frozen=True)
@@ -121,8 +152,213 @@ def observer_gains(T: float, bandwidth_hz: float) -> tuple[float, float, float]:
     return float(L[0]), float(L[1]), float(L[2])
 
 
+# -- the compiled controller (bbw_mj.jit) ----------------------------------------------
+# The hydraulic helpers are plain arithmetic: compiled where these functions call them
+# (as rig/plant_native registers them for the plant's step).
+for _helper in (hydraulics.orifice, hydraulics.entrained_air_modulus):
+    register_jitable(_helper)
+del _helper
+_orifice = hydraulics.orifice
+_entrained_air_modulus = hydraulics.entrained_air_modulus
+_mass_slopes = jit(mass_slopes)
+
+#: params slots (SI): control period T; cylinder A1, A2, stroke L, dead length L0; valve
+#: flow coefficient k and transition pressure p_cr; supply and tank pressure; fluid
+#: bulk modulus, entrained-air fraction, polytropic exponent, p_atm, p_vapour; seal
+#: friction a_f, b_f, leakage; tanh ε; gains K0, K1, K2 (eq. 16); observer gains
+#: l1, l2, l3; the prediction horizon τ (hold and valve-lag compensation); 1.0 for the
+#: paper's mass model; then the derivative filter of the pad force (8 slots from
+#: P_FORCE_FILTER, bbw_mj.physics.filters' DF_* layout) and, to the end, the kinematics
+#: of the controller's own linkage (from P_KIN, bbw_mj.physics.kinematics' KIN_* layout).
+(P_PERIOD, P_A1, P_A2, P_STROKE, P_DEAD_LENGTH, P_FLOW_COEFFICIENT, P_P_TRANSITION,
+ P_P_SUPPLY, P_P_TANK, P_BULK_MODULUS, P_AIR_FRACTION, P_POLYTROPIC, P_P_ATM, P_P_VAPOUR,
+ P_VISCOUS, P_COULOMB, P_LEAKAGE, P_TANH_VELOCITY, P_K0, P_K1, P_K2, P_L1, P_L2, P_L3,
+ P_TAU, P_PAPER_MASS, P_FORCE_FILTER) = range(27)
+P_KIN = P_FORCE_FILTER + 8
+#: state slots: observer estimates ŝ, v̂, â, d̂, the last model acceleration, then the
+#: derivative filter's state (3 slots from S_FORCE_FILTER).
+S_S_HAT, S_V_HAT, S_A_HAT, S_D_HAT, S_A_MODEL, S_FORCE_FILTER = range(6)
+N_STATE = S_FORCE_FILTER + 3
+#: The named terms of :func:`fl_update`'s ``out`` (and Command.terms), in log order.
+TERMS = ("mass", "mass_ds", "hydraulic_stiffness", "friction_force_rate",
+         "pad_force_term_rate", "valve_gain", "jerk_command", "valve_numerator", "branch",
+         "s_hat", "v_hat", "a_hat", "d_hat", "force_rate")
+(T_MASS, T_MASS_DS, T_HYDRAULIC_STIFFNESS, T_FRICTION_FORCE_RATE, T_PAD_FORCE_TERM_RATE,
+ T_VALVE_GAIN, T_JERK_COMMAND, T_VALVE_NUMERATOR, T_BRANCH, T_S_HAT, T_V_HAT, T_A_HAT,
+ T_D_HAT, T_FORCE_RATE) = range(14)
+#: Central-difference step in φ of the mass derivatives, rad.
+MASS_STEP = 1e-5
+
+
+@jit
+def fl_bulk_modulus(params, p):
+    """E(p) of the controller's fluid model: :func:`bbw_mj.physics.hydraulics.bulk_modulus`
+    for a scalar (constant 1/β, or entrained air with p floored at p_vapour + 1 Pa)."""
+    if params[P_AIR_FRACTION] == 0.0:
+        return params[P_BULK_MODULUS] + 0.0 * p
+    lo = params[P_P_VAPOUR] + 1.0
+    return _entrained_air_modulus(lo if lo > p else p, params[P_BULK_MODULUS],
+                                  params[P_AIR_FRACTION], params[P_POLYTROPIC], params[P_P_ATM])
+
+
+@jit
+def fl_mass_terms(params, phi):
+    """(m, dm/ds_k, d²m/ds_k²) of the controller's model at φ: exact, or the paper's,
+    both by central differences of step :data:`MASS_STEP` in φ."""
+    kin = params[P_KIN:]
+    if params[P_PAPER_MASS] != 0.0:
+        h = MASS_STEP
+        m0 = kin_effective_mass_paper(kin, phi)
+        mp = kin_effective_mass_paper(kin, phi + h)
+        mm = kin_effective_mass_paper(kin, phi - h)
+        J, J1, _ = kin_jacobian_derivatives(kin, phi)
+        return _mass_slopes(m0, mp, mm, J, J1, h, kin[KIN_TWO])
+    return kin_effective_mass_derivatives(kin, phi, MASS_STEP)
+
+
+@jit
+def fl_acceleration(params, phi, v, p1, p2, pad_force, m, m_s):
+    """Model acceleration s̈_k from eq. (2'), m/s²."""
+    kin = params[P_KIN:]
+    J = kin_jacobian(kin, phi)
+    fric = params[P_VISCOUS] * v + params[P_COULOMB] * math.tanh(v / params[P_TANH_VELOCITY])
+    force = p1 * params[P_A1] - p2 * params[P_A2] - fric + pad_force * kin[KIN_R2] / J
+    return (force - 0.5 * m_s * v * v) / m
+
+
+@jit
+def fl_inverse(params, phi, s, v, a, p1, p2, pad_force, pad_force_rate, jerk, ref_v, ref_a,
+               m, m_s, m_ss, out):
+    """Valve command U (unsaturated) that makes s⃛_k = ``jerk`` (eqs. 9–12, corrected).
+
+    (m, m_s, m_ss) are :func:`fl_mass_terms` at φ.  Returns (U, N, branch ±1.0) and
+    writes out[T_MASS … T_VALVE_GAIN].
+    """
+    kin = params[P_KIN:]
+    J, J1, _ = kin_jacobian_derivatives(kin, phi)
+    r2 = kin[KIN_R2]
+    phi_dot = v / J
+    dFk = r2 * (pad_force_rate / J - pad_force * J1 * phi_dot / (J * J))
+    eps = params[P_TANH_VELOCITY]
+    th = math.tanh(ref_v / eps)
+    dFf = params[P_VISCOUS] * a + params[P_COULOMB] / eps * (1.0 - th * th) * ref_a  # eq. (18)
+    A1, A2 = params[P_A1], params[P_A2]
+    L0 = params[P_DEAD_LENGTH]
+    V1 = A1 * (L0 + s)
+    V2 = A2 * (params[P_STROKE] + L0 - s)
+    c1 = A1 * fl_bulk_modulus(params, p1) / V1
+    c2 = A2 * fl_bulk_modulus(params, p2) / V2
+    K_h = A1 * c1 + A2 * c2
+    q_leak = params[P_LEAKAGE] * (p1 - p2)
+    N = (m * jerk + 2.0 * m_s * v * a + 0.5 * m_ss * v ** kin[KIN_THREE] + dFf - dFk
+         + K_h * v + (c1 + c2) * q_leak)                    # v³: the C library's pow
+    k, pc = params[P_FLOW_COEFFICIENT], params[P_P_TRANSITION]
+    ps, pt = params[P_P_SUPPLY], params[P_P_TANK]
+    if N > 0.0:
+        G = k * (c1 * _orifice(ps - p1, pc) + c2 * _orifice(p2 - pt, pc))
+        branch = 1.0
+    else:
+        G = k * (c1 * _orifice(p1 - pt, pc) + c2 * _orifice(ps - p2, pc))
+        branch = -1.0
+    U = N / G if G > 0.0 else 0.0
+    out[T_MASS] = m
+    out[T_MASS_DS] = m_s
+    out[T_HYDRAULIC_STIFFNESS] = K_h
+    out[T_FRICTION_FORCE_RATE] = dFf
+    out[T_PAD_FORCE_TERM_RATE] = dFk
+    out[T_VALVE_GAIN] = G
+    return U, N, branch
+
+
+@jit
+def fl_reset(params, state, t, phi, p1, p2, pad_force, s, v, a, j):
+    """Initialize the observer and the force filter from the first sample (at rest)."""
+    state[S_S_HAT] = kin_piston_position(params[P_KIN:], phi)
+    state[S_V_HAT] = 0.0
+    m, m_s, _ = fl_mass_terms(params, phi)
+    a_model = fl_acceleration(params, phi, 0.0, p1, p2, pad_force, m, m_s)
+    state[S_A_MODEL] = a_model
+    state[S_D_HAT] = -a_model      # at rest: whatever holds the piston still
+    state[S_A_HAT] = 0.0
+    derivative_filter_reset(state[S_FORCE_FILTER:S_FORCE_FILTER + 3], pad_force)
+
+
+@jit
+def fl_update(params, state, out, t, phi, p1, p2, pad_force, sd, vd, ad, jd):
+    """One control step (eqs. 8–18): (valve, unsaturated U); ``out`` gets :data:`TERMS`.
+
+    Measurement (t, φ, p1, p2, F_p) and the reference's piston (s, ṡ, s̈, s⃛) as scalars.
+    """
+    T = params[P_PERIOD]
+    s_meas = kin_piston_position(params[P_KIN:], phi)
+    # Observer: predict with the last acceleration (model + disturbance), correct with s_meas.
+    s_hat0, v_hat0, d_hat0 = state[S_S_HAT], state[S_V_HAT], state[S_D_HAT]
+    a_prev = state[S_A_MODEL] + d_hat0
+    s_pred = s_hat0 + T * v_hat0 + 0.5 * T * T * a_prev
+    v_pred = v_hat0 + T * a_prev
+    r = s_meas - s_pred
+    s_hat = s_pred + params[P_L1] * r
+    v_hat = v_pred + params[P_L2] * r
+    d_hat = d_hat0 + params[P_L3] * r
+    _, dF = derivative_filter_step(params[P_FORCE_FILTER:P_FORCE_FILTER + 8],
+                                   state[S_FORCE_FILTER:S_FORCE_FILTER + 3], pad_force)
+    m, m_s, m_ss = fl_mass_terms(params, phi)
+    a_model = fl_acceleration(params, phi, v_hat, p1, p2, pad_force, m, m_s)
+    a_hat = a_model + d_hat
+    e0, e1, e2 = sd - s_hat, vd - v_hat, ad - a_hat
+    v_cmd = jd + params[P_K2] * e2 + params[P_K1] * e1 + params[P_K0] * e0   # eq. (17)
+    # Sample-and-hold (and valve lag) compensation: the held command acts on average
+    # τ = T/2 (+ the valve's lag) after the sample, while the oil spring K_h·ṡ keeps
+    # changing with the motion; invert the model at the state predicted τ ahead.
+    tau = params[P_TAU]
+    s_eff = s_hat + tau * v_hat + 0.5 * tau * tau * a_hat
+    v_eff = v_hat + tau * a_hat + 0.5 * tau * tau * v_cmd
+    a_eff = a_hat + tau * v_cmd
+    U, N, branch = fl_inverse(params, phi, s_eff, v_eff, a_eff, p1, p2, pad_force, dF, v_cmd,
+                              vd, ad, m, m_s, m_ss, out)
+    state[S_S_HAT] = s_hat
+    state[S_V_HAT] = v_hat
+    state[S_A_HAT] = a_hat
+    state[S_D_HAT] = d_hat
+    state[S_A_MODEL] = a_model
+    out[T_JERK_COMMAND] = v_cmd
+    out[T_VALVE_NUMERATOR] = N
+    out[T_BRANCH] = branch
+    out[T_S_HAT] = s_hat
+    out[T_V_HAT] = v_hat
+    out[T_A_HAT] = a_hat
+    out[T_D_HAT] = d_hat
+    out[T_FORCE_RATE] = dF
+    return saturate_compiled(U), U
+
+
+def fl_params(model: Testbed, period: float, config: FeedbackLinearizationConfig,
+              kin: LeverKinematics, force_filter: DerivativeFilter) -> np.ndarray:
+    """The params array of the compiled controller (layout ``P_*``), read-only."""
+    c, f, v, fr = model.cylinder, model.fluid, model.valve, model.friction
+    tau = ((0.5 * period if config.hold_compensation else 0.0)
+           + (config.valve_lag if config.valve_lag_compensation else 0.0))
+    kin_params = kin.params_array
+    p = np.zeros(P_KIN + kin_params.size)
+    p[:P_FORCE_FILTER] = (
+        period, c.A1, c.A2, c.stroke, c.dead_length, v.flow_coefficient, v.p_transition,
+        f.p_supply, f.p_tank, f.bulk_modulus, f.air_fraction, f.polytropic_exponent, f.p_atm,
+        f.p_vapour, fr.viscous, fr.coulomb, fr.leakage, config.tanh_velocity, *config.gains,
+        *observer_gains(period, config.observer_bandwidth_hz), tau,
+        1.0 if config.mass_model == "paper" else 0.0)
+    p[P_FORCE_FILTER:P_KIN] = force_filter.params_array
+    p[P_KIN:] = kin_params
+    p.flags.writeable = False
+    return p
+
+
 class FeedbackLinearizingController:
-    """Eqs. (8)–(18) with the errata corrected; holds its own testbed model."""
+    """Eqs. (8)–(18) with the errata corrected; holds its own testbed model.
+
+    The per-sample work is :func:`fl_reset` / :func:`fl_update` on ``params``
+    (:func:`fl_params`) and ``state``; ``force_filter`` keeps its state inside
+    ``state`` (a view), so its ``value``/``derivative`` are the controller's.
+    """
 
     name = "feedback-linearization"
 
@@ -137,135 +373,46 @@ class FeedbackLinearizingController:
         kin = LeverKinematics.from_testbed(model)
         self.kin = dataclasses.replace(
             kin, I_pedal=model.inertia.I_pedal - model.inertia.pad_mass * model.geometry.r2 ** 2)
-        c, f, v, fr = model.cylinder, model.fluid, model.valve, model.friction
-        self._A1, self._A2 = c.A1, c.A2
-        self._L, self._L0 = c.stroke, c.dead_length
-        self._k, self._pcr = v.flow_coefficient, v.p_transition
-        self._ps, self._pt = f.p_supply, f.p_tank
-        self._fluid = f
-        self._af, self._bf, self._leak = fr.viscous, fr.coulomb, fr.leakage
-        self._eps = self.config.tanh_velocity
-        self._K0, self._K1, self._K2 = self.config.gains
-        T = self.period
-        self._obs_gain = observer_gains(T, self.config.observer_bandwidth_hz)
-        self.force_filter = DerivativeFilter(self.config.force_filter_hz, T)
-        self._paper_mass = self.config.mass_model == "paper"
-        self._tau_total = ((0.5 * self.period if self.config.hold_compensation else 0.0)
-                           + (self.config.valve_lag if self.config.valve_lag_compensation else 0.0))
-        self._s_hat = self._v_hat = self._a_hat = self._d_hat = self._a_model = 0.0
-        self._mass_phi, self._mass_terms = math.nan, (math.nan,) * 3
+        self.force_filter = DerivativeFilter(self.config.force_filter_hz, self.period)
+        self.params = fl_params(model, self.period, self.config, self.kin, self.force_filter)
+        self.state = np.zeros(N_STATE)
+        self.force_filter.state_array = self.state[S_FORCE_FILTER:S_FORCE_FILTER + 3]
+        self._out = np.zeros(len(TERMS))
 
     # -- model pieces ---------------------------------------------------------
     def mass_terms(self, phi: float) -> tuple[float, float, float]:
-        """(m, dm/ds_k, d²m/ds_k²) of the controller's model (the last φ's are kept)."""
-        if phi == self._mass_phi:
-            return self._mass_terms
-        self._mass_phi, self._mass_terms = phi, self._mass_terms_at(phi)
-        return self._mass_terms
-
-    def _mass_terms_at(self, phi: float) -> tuple[float, float, float]:
-        kin = self.kin
-        if self._paper_mass:
-            h = 1e-5
-            f = kin.effective_mass_paper
-            m0, mp, mm = f(phi), f(phi + h), f(phi - h)
-            J, J1, _ = kin.jacobian_derivatives(phi)
-            m_phi, m_pp = (mp - mm) / (2 * h), (mp - 2 * m0 + mm) / h ** 2
-            m_s = m_phi / J
-            return float(m0), float(m_s), float((m_pp - m_s * J1) / J ** 2)
-        m, m_s, m_ss = kin.effective_mass_derivatives(phi)
-        return float(m), float(m_s), float(m_ss)
+        """(m, dm/ds_k, d²m/ds_k²) of the controller's model at φ (:func:`fl_mass_terms`)."""
+        return fl_mass_terms(self.params, float(phi))
 
     def acceleration(self, phi, v, p1, p2, pad_force, m, m_s) -> float:
-        """Model acceleration s̈_k from eq. (2'), m/s²."""
-        J = float(self.kin.jacobian(phi))
-        fric = self._af * v + self._bf * math.tanh(v / self._eps)
-        force = p1 * self._A1 - p2 * self._A2 - fric + pad_force * self.kin.r2 / J
-        return (force - 0.5 * m_s * v * v) / m
+        """Model acceleration s̈_k from eq. (2'), m/s² (:func:`fl_acceleration`)."""
+        return fl_acceleration(self.params, float(phi), float(v), float(p1), float(p2),
+                               float(pad_force), float(m), float(m_s))
 
     def inverse(self, phi, s, v, a, p1, p2, pad_force, pad_force_rate, jerk, ref_v, ref_a):
         """Valve command U (unsaturated) that makes s⃛_k = ``jerk`` (eqs. 9–12, corrected).
 
-        Returns (U, N, branch, terms) with the named intermediate terms.
+        Returns (U, N, branch, terms) with the named intermediate terms (:func:`fl_inverse`).
         """
-        kin = self.kin
-        m, m_s, m_ss = self.mass_terms(phi)
-        J, J1, _ = kin.jacobian_derivatives(phi)
-        J, J1 = float(J), float(J1)
-        r2 = kin.r2
-        phi_dot = v / J
-        dFk = r2 * (pad_force_rate / J - pad_force * J1 * phi_dot / (J * J))
-        th = math.tanh(ref_v / self._eps)
-        dFf = self._af * a + self._bf / self._eps * (1.0 - th * th) * ref_a     # eq. (18)
-        A1, A2 = self._A1, self._A2
-        V1 = A1 * (self._L0 + s)
-        V2 = A2 * (self._L + self._L0 - s)
-        E1 = bulk_modulus(p1, self._fluid)
-        E2 = bulk_modulus(p2, self._fluid)
-        c1, c2 = A1 * E1 / V1, A2 * E2 / V2
-        K_h = A1 * c1 + A2 * c2
-        q_leak = self._leak * (p1 - p2)
-        N = (m * jerk + 2.0 * m_s * v * a + 0.5 * m_ss * v ** 3 + dFf - dFk
-             + K_h * v + (c1 + c2) * q_leak)
-        k, pc = self._k, self._pcr
-        if N > 0.0:
-            G = k * (c1 * orifice(self._ps - p1, pc) + c2 * orifice(p2 - self._pt, pc))
-            branch = 1
-        else:
-            G = k * (c1 * orifice(p1 - self._pt, pc) + c2 * orifice(self._ps - p2, pc))
-            branch = -1
-        U = N / G if G > 0.0 else 0.0
+        phi = float(phi)
+        m, m_s, m_ss = fl_mass_terms(self.params, phi)
+        out = np.zeros(len(TERMS))
+        U, N, branch = fl_inverse(self.params, phi, float(s), float(v), float(a), float(p1),
+                                  float(p2), float(pad_force), float(pad_force_rate),
+                                  float(jerk), float(ref_v), float(ref_a), m, m_s, m_ss, out)
         # Logged names (docs/logs.md): lower case, as ros2msg field names must be.
-        return U, N, branch, {"mass": m, "mass_ds": m_s, "hydraulic_stiffness": K_h,
-                              "friction_force_rate": dFf, "pad_force_term_rate": dFk,
-                              "valve_gain": G}
+        return U, N, int(branch), dict(zip(TERMS[:T_VALVE_GAIN + 1], out.tolist()))
 
     # -- protocol -------------------------------------------------------------
     def reset(self, meas: Measurement, ref: Reference) -> None:
-        phi = meas.pedal_angle
-        self._s_hat = float(self.kin.piston_position(phi))
-        self._v_hat = 0.0
-        m, m_s, _ = self.mass_terms(phi)
-        self._a_model = self.acceleration(phi, 0.0, meas.p1, meas.p2, meas.pad_force, m, m_s)
-        self._d_hat = -self._a_model   # at rest: whatever holds the piston still
-        self._a_hat = 0.0
-        self.force_filter.reset(meas.pad_force)
+        fl_reset(self.params, self.state, meas.time, meas.pedal_angle, meas.p1, meas.p2,
+                 meas.pad_force, *ref.piston)
 
     def update(self, meas: Measurement, ref: Reference) -> Command:
-        T = self.period
-        phi = meas.pedal_angle
-        s_meas = float(self.kin.piston_position(phi))
-        # Observer: predict with the last acceleration (model + disturbance),
-        # correct with s_meas.
-        a_prev = self._a_model + self._d_hat
-        s_pred = self._s_hat + T * self._v_hat + 0.5 * T * T * a_prev
-        v_pred = self._v_hat + T * a_prev
-        r = s_meas - s_pred
-        l1, l2, l3 = self._obs_gain
-        s_hat = s_pred + l1 * r
-        v_hat = v_pred + l2 * r
-        d_hat = self._d_hat + l3 * r
-        F, dF = self.force_filter.step(meas.pad_force)
-        m, m_s, _ = self.mass_terms(phi)
-        a_model = self.acceleration(phi, v_hat, meas.p1, meas.p2, meas.pad_force, m, m_s)
-        a_hat = a_model + d_hat
+        out = self._out
         sd, vd, ad, jd = ref.piston
-        e0, e1, e2 = sd - s_hat, vd - v_hat, ad - a_hat
-        v_cmd = jd + self._K2 * e2 + self._K1 * e1 + self._K0 * e0                  # eq. (17)
-        # Sample-and-hold (and valve lag) compensation: the held command acts on
-        # average τ = T/2 (+ the valve's lag) after the sample, while the oil
-        # spring K_h·ṡ keeps changing with the motion; invert the model at the
-        # state predicted τ ahead (docs/control.md).
-        tau = self._tau_total
-        s_eff = s_hat + tau * v_hat + 0.5 * tau * tau * a_hat
-        v_eff = v_hat + tau * a_hat + 0.5 * tau * tau * v_cmd
-        a_eff = a_hat + tau * v_cmd
-        U, N, branch, terms = self.inverse(phi, s_eff, v_eff, a_eff, meas.p1, meas.p2,
-                                           meas.pad_force, dF, v_cmd, vd, ad)
-        u = saturate(U)
-        self._s_hat, self._v_hat, self._a_hat = s_hat, v_hat, a_hat
-        self._d_hat, self._a_model = d_hat, a_model
-        terms.update({"jerk_command": v_cmd, "valve_numerator": N, "branch": branch,
-                      "s_hat": s_hat, "v_hat": v_hat, "a_hat": a_hat, "d_hat": d_hat,
-                      "force_rate": dF})
-        return Command(u, U, terms)
+        valve, U = fl_update(self.params, self.state, out, meas.time, meas.pedal_angle,
+                             meas.p1, meas.p2, meas.pad_force, sd, vd, ad, jd)
+        terms = dict(zip(TERMS, out.tolist()))
+        terms["branch"] = int(out[T_BRANCH])
+        return Command(valve, U, terms)

@@ -194,3 +194,194 @@ def test_closed_loop_matches_an_independent_ode_solution(reference_testbed, prof
     _, s_ref, _, _ = run_scipy(0.1, rtol=1e-10, atol_scale=1e-12, period=T, testbed=tb)
     assert r["piston_position"][-1] < r["piston_position"][0] - 2e-3     # it moved 3 mm
     assert np.abs(r["piston_position"] - s_ref).max() < 2e-6
+
+
+# -- the compiled law (controllers.feedback_linearization.fl_update) ------------------------
+class TranscribedFL:
+    """The controller's update as plain Python (the code before it was compiled):
+    the reference the compiled fl_reset/fl_update must match bit for bit."""
+
+    def __init__(self, model, period, cfg):
+        self.T, self.cfg = period, cfg
+        kin = LeverKinematics.from_testbed(model)
+        self.kin = dataclasses.replace(
+            kin, I_pedal=model.inertia.I_pedal - model.inertia.pad_mass * model.geometry.r2 ** 2)
+        self.c, self.f, self.v, self.fr = model.cylinder, model.fluid, model.valve, model.friction
+        self.K0, self.K1, self.K2 = cfg.gains
+        self.L = observer_gains(period, cfg.observer_bandwidth_hz)
+        from bbw_mj.physics.filters import DerivativeFilter
+        self.filt = DerivativeFilter(cfg.force_filter_hz, period)
+        self.tau = ((0.5 * period if cfg.hold_compensation else 0.0)
+                    + (cfg.valve_lag if cfg.valve_lag_compensation else 0.0))
+
+    def mass_terms(self, phi):
+        kin = self.kin
+        if self.cfg.mass_model == "paper":
+            h = 1e-5
+            f = kin.effective_mass_paper
+            m0, mp, mm = f(phi), f(phi + h), f(phi - h)
+            J, J1, _ = kin.jacobian_derivatives(phi)
+            m_phi, m_pp = (mp - mm) / (2 * h), (mp - 2 * m0 + mm) / h ** 2
+            m_s = m_phi / J
+            return float(m0), float(m_s), float((m_pp - m_s * J1) / J ** 2)
+        m, m_s, m_ss = kin.effective_mass_derivatives(phi)
+        return float(m), float(m_s), float(m_ss)
+
+    def acceleration(self, phi, v, p1, p2, F, m, m_s):
+        J = float(self.kin.jacobian(phi))
+        fric = self.fr.viscous * v + self.fr.coulomb * math.tanh(v / self.cfg.tanh_velocity)
+        force = p1 * self.c.A1 - p2 * self.c.A2 - fric + F * self.kin.r2 / J
+        return (force - 0.5 * m_s * v * v) / m
+
+    def inverse(self, phi, s, v, a, p1, p2, F, dF, jerk, ref_v, ref_a):
+        c, f, val, fr, eps = self.c, self.f, self.v, self.fr, self.cfg.tanh_velocity
+        m, m_s, m_ss = self.mass_terms(phi)
+        J, J1, _ = self.kin.jacobian_derivatives(phi)
+        J, J1 = float(J), float(J1)
+        dFk = self.kin.r2 * (dF / J - F * J1 * (v / J) / (J * J))
+        th = math.tanh(ref_v / eps)
+        dFf = fr.viscous * a + fr.coulomb / eps * (1.0 - th * th) * ref_a
+        V1 = c.A1 * (c.dead_length + s)
+        V2 = c.A2 * (c.stroke + c.dead_length - s)
+        c1 = c.A1 * hy.bulk_modulus(p1, f) / V1
+        c2 = c.A2 * hy.bulk_modulus(p2, f) / V2
+        K_h = c.A1 * c1 + c.A2 * c2
+        N = (m * jerk + 2.0 * m_s * v * a + 0.5 * m_ss * v ** 3 + dFf - dFk
+             + K_h * v + (c1 + c2) * (fr.leakage * (p1 - p2)))
+        k, pc = val.flow_coefficient, val.p_transition
+        if N > 0.0:
+            G = k * (c1 * hy.orifice(f.p_supply - p1, pc) + c2 * hy.orifice(p2 - f.p_tank, pc))
+            branch = 1
+        else:
+            G = k * (c1 * hy.orifice(p1 - f.p_tank, pc) + c2 * hy.orifice(f.p_supply - p2, pc))
+            branch = -1
+        U = N / G if G > 0.0 else 0.0
+        return U, N, branch, {"mass": m, "mass_ds": m_s, "hydraulic_stiffness": K_h,
+                              "friction_force_rate": dFf, "pad_force_term_rate": dFk,
+                              "valve_gain": G}
+
+    def reset(self, meas, ref):
+        phi = meas.pedal_angle
+        self.s, self.v_hat, self.a_hat = float(self.kin.piston_position(phi)), 0.0, 0.0
+        m, m_s, _ = self.mass_terms(phi)
+        self.a_model = self.acceleration(phi, 0.0, meas.p1, meas.p2, meas.pad_force, m, m_s)
+        self.d = -self.a_model
+        self.filt.reset(meas.pad_force)
+
+    def update(self, meas, ref):
+        T, phi = self.T, meas.pedal_angle
+        s_meas = float(self.kin.piston_position(phi))
+        a_prev = self.a_model + self.d
+        s_pred = self.s + T * self.v_hat + 0.5 * T * T * a_prev
+        v_pred = self.v_hat + T * a_prev
+        r = s_meas - s_pred
+        l1, l2, l3 = self.L
+        s_hat, v_hat, d_hat = s_pred + l1 * r, v_pred + l2 * r, self.d + l3 * r
+        _, dF = self.filt.step(meas.pad_force)
+        m, m_s, _ = self.mass_terms(phi)
+        a_model = self.acceleration(phi, v_hat, meas.p1, meas.p2, meas.pad_force, m, m_s)
+        a_hat = a_model + d_hat
+        sd, vd, ad, jd = ref.piston
+        v_cmd = jd + self.K2 * (ad - a_hat) + self.K1 * (vd - v_hat) + self.K0 * (sd - s_hat)
+        tau = self.tau
+        s_eff = s_hat + tau * v_hat + 0.5 * tau * tau * a_hat
+        v_eff = v_hat + tau * a_hat + 0.5 * tau * tau * v_cmd
+        a_eff = a_hat + tau * v_cmd
+        U, N, branch, terms = self.inverse(phi, s_eff, v_eff, a_eff, meas.p1, meas.p2,
+                                           meas.pad_force, dF, v_cmd, vd, ad)
+        self.s, self.v_hat, self.a_hat, self.d, self.a_model = s_hat, v_hat, a_hat, d_hat, a_model
+        terms.update({"jerk_command": v_cmd, "valve_numerator": N, "branch": branch,
+                      "s_hat": s_hat, "v_hat": v_hat, "a_hat": a_hat, "d_hat": d_hat,
+                      "force_rate": dF})
+        return max(-1.0, min(1.0, U)), U, terms
+
+
+class _Recorder:
+    def __init__(self, inner):
+        self.inner, self.samples = inner, []
+        self.name, self.period, self.model, self.config = (inner.name, inner.period,
+                                                           inner.model, inner.config)
+
+    def reset(self, meas, ref):
+        self.inner.reset(meas, ref)
+
+    def update(self, meas, ref):
+        self.samples.append((meas, ref))
+        return self.inner.update(meas, ref)
+
+
+@pytest.fixture(scope="module")
+def recorded_inputs(reference_testbed, profile):
+    """(measurement, reference) of 0.12 s of the realistic fast push (noisy sensors)."""
+    st = realistic(reference_testbed)
+    rec = _Recorder(FeedbackLinearizingController(st.controller_model, T))
+    simulate(st.plant, profile, BUILTIN["fast-apply"], rec, sensors=st.sensors, duration=0.12)
+    return rec.samples
+
+
+def _perturbed(samples, seed):
+    """The recorded samples with random offsets: both branches, saturation, far states."""
+    from bbw_mj.signals import Measurement, Reference
+    rng = np.random.default_rng(seed)
+    out = []
+    for m, r in samples:
+        dp = rng.normal(0.0, 3e5, 2)
+        out.append((Measurement(m.time, m.pedal_angle + rng.normal(0.0, 2e-4), m.p1 + dp[0],
+                                m.p2 + dp[1], m.pad_force + rng.normal(0.0, 20.0)),
+                    Reference(r.travel, r.travel_velocity, r.travel_f,
+                              tuple(x + d for x, d in zip(r.piston, rng.normal(
+                                  0.0, (2e-4, 5e-3, 0.5, 50.0)))), r.phase)))
+    return out
+
+
+@pytest.mark.parametrize("options", [
+    {}, {"mass_model": "paper", "hold_compensation": False},
+    {"valve_lag_compensation": True, "valve_lag": 1.3e-3, "pole_1": -300.0,
+     "observer_bandwidth_hz": 900.0, "force_filter_hz": 300.0, "tanh_velocity": 1e-3},
+    {"mass_model": "paper", "valve_lag_compensation": True, "valve_lag": 2e-3}])
+@pytest.mark.parametrize("air", [0.0, 0.01])
+def test_compiled_update_is_the_python_law(reference_testbed, recorded_inputs, options, air):
+    model = realistic(reference_testbed).controller_model.replace(**{"fluid.air_fraction": air})
+    cfg = FeedbackLinearizationConfig(**options)
+    from controllers.feedback_linearization import TERMS
+    for samples in (recorded_inputs, _perturbed(recorded_inputs, 3)):
+        ctl, ref = FeedbackLinearizingController(model, T, cfg), TranscribedFL(model, T, cfg)
+        ctl.reset(*samples[0])
+        ref.reset(*samples[0])
+        for meas, r in samples:
+            cmd = ctl.update(meas, r)
+            valve, U, terms = ref.update(meas, r)
+            assert (cmd.valve, cmd.valve_unsaturated) == (valve, U)
+            assert tuple(cmd.terms) == TERMS == tuple(terms)
+            assert cmd.terms == terms
+            assert type(cmd.terms["branch"]) is int
+        assert ctl.force_filter.derivative == ref.filt.derivative   # the filter is the state's
+
+
+def test_compiled_update_runs_inside_compiled_code(reference_testbed, recorded_inputs):
+    """A compiled driver calls the same fl_reset/fl_update as the class (bit for bit)."""
+    import numba
+
+    from controllers.feedback_linearization import N_STATE, TERMS, fl_reset, fl_update
+
+    @numba.njit
+    def run(params, inputs):
+        state = np.zeros(N_STATE)
+        out = np.zeros(len(TERMS))
+        res = np.empty((inputs.shape[0], 2 + len(TERMS)))
+        x = inputs[0]
+        fl_reset(params, state, x[0], x[1], x[2], x[3], x[4], x[5], x[6], x[7], x[8])
+        for k in range(inputs.shape[0]):
+            x = inputs[k]
+            res[k, 0], res[k, 1] = fl_update(params, state, out, x[0], x[1], x[2], x[3], x[4],
+                                             x[5], x[6], x[7], x[8])
+            res[k, 2:] = out
+        return res
+
+    ctl = FeedbackLinearizingController(reference_testbed, T)
+    inputs = np.array([(m.time, m.pedal_angle, m.p1, m.p2, m.pad_force, *r.piston)
+                       for m, r in recorded_inputs])
+    ctl.reset(*recorded_inputs[0])
+    expected = np.array([[c.valve, c.valve_unsaturated, *c.terms.values()]
+                         for c in (ctl.update(m, r) for m, r in recorded_inputs)])
+    np.testing.assert_array_equal(run(ctl.params, inputs), expected)

@@ -322,3 +322,106 @@ def test_anti_windup_bounds_overshoot(reference_testbed, profile):
         over[aw] = np.min(y) / step - 1
     assert over[True] < 0.05                               # measured 2.5 %
     assert over[False] > 3 * max(over[True], 0.02)         # measured 16 %
+
+
+# -- the compiled law (controllers.pid.pid_update) ------------------------------------------
+def _transcribed_pid(model, gains, config, samples):
+    """The law as plain Python (the code before it was compiled), over ``samples``:
+    [(valve, U, terms)], the reference pid_update must match bit for bit."""
+    from bbw_mj.physics.filters import StateVariableFilter
+    kin = LeverKinematics.from_testbed(model)
+    filt = StateVariableFilter(2, gains.velocity_filter_hz, T, kind="critical")
+    filt.reset(float(kin.piston_position(samples[0][0].pedal_angle)))
+    integral0, out = 0.0, []
+    for meas, ref in samples:
+        s = float(kin.piston_position(meas.pedal_angle))
+        v = float(filt.step(s)[1])
+        sd, vd = ref.piston[0], ref.piston[1]
+        e = sd - s
+        ff = (gains.kff_extend if vd > 0.0 else gains.kff_retract) * vd
+        p_term, d_term = gains.kp * e, gains.kd * (vd - v)
+        integral = integral0 + gains.ki * T * e
+        frozen = False
+        if config.anti_windup:
+            trial = p_term + integral + d_term + ff
+            if abs(trial) > 1.0 and trial * e > 0.0:
+                integral, frozen = integral0, True
+            integral = min(1.0, max(-1.0, integral))
+        integral0 = integral
+        U = p_term + integral + d_term + ff
+        out.append((max(-1.0, min(1.0, U)), U,
+                    {"s_hat": s, "v_hat": v, "error": e, "p_term": p_term, "i_term": integral,
+                     "d_term": d_term, "ff_term": ff, "integrator_frozen": float(frozen)}))
+    return out
+
+
+@pytest.mark.parametrize("anti_windup", [True, False])
+def test_compiled_update_is_the_python_law(reference_testbed, profile, anti_windup):
+    from bbw_mj.params.presets import realistic
+    from bbw_mj.params.testbed import load_testbed
+    from controllers.pid import TERMS
+    st = realistic(reference_testbed)
+    samples = []
+
+    class Recorder(PidController):
+        def update(self, meas, ref):
+            samples.append((meas, ref))
+            return super().update(meas, ref)
+
+    simulate(st.plant, profile, BUILTIN["fast-apply"], Recorder(st.controller_model, T),
+             sensors=st.sensors, duration=0.12)
+    rng = np.random.default_rng(5)
+    far = [(m, dataclasses.replace(r, piston=(r.piston[0] + rng.normal(0.0, 3e-3),
+                                              r.piston[1] + rng.normal(0.0, 0.05), 0.0, 0.0)))
+           for m, r in samples]                     # saturation and the frozen integrator
+    for model in (st.controller_model, load_testbed("steep-cylinder")):
+        cfg = PidConfig(anti_windup=anti_windup)
+        ctl = PidController(model, T, cfg)
+        for inputs in (samples, far):
+            expected = _transcribed_pid(model, ctl.gains, cfg, inputs)
+            ctl.reset(*inputs[0])
+            frozen = 0.0
+            for (meas, ref), (valve, U, terms) in zip(inputs, expected):
+                cmd = ctl.update(meas, ref)
+                assert (cmd.valve, cmd.valve_unsaturated) == (valve, U)
+                assert tuple(cmd.terms) == TERMS == tuple(terms) and cmd.terms == terms
+                frozen += cmd.terms["integrator_frozen"]
+            if inputs is far and anti_windup:
+                assert frozen > 0
+
+
+def test_compiled_update_runs_inside_compiled_code(reference_testbed):
+    """A compiled driver calls the same pid_reset/pid_update as the class (bit for bit)."""
+    import numba
+
+    from controllers.pid import N_STATE, TERMS, pid_reset, pid_update
+
+    @numba.njit
+    def run(params, inputs):
+        state = np.zeros(N_STATE)
+        out = np.zeros(len(TERMS))
+        res = np.empty((inputs.shape[0], 2 + len(TERMS)))
+        x = inputs[0]
+        pid_reset(params, state, x[0], x[1], x[2], x[3], x[4], x[5], x[6], x[7], x[8])
+        for k in range(inputs.shape[0]):
+            x = inputs[k]
+            res[k, 0], res[k, 1] = pid_update(params, state, out, x[0], x[1], x[2], x[3], x[4],
+                                              x[5], x[6], x[7], x[8])
+            res[k, 2:] = out
+        return res
+
+    ctl = PidController(reference_testbed, T)
+    kin = LeverKinematics.from_testbed(reference_testbed)
+    s0 = reference_testbed.geometry.s_k0
+    rng = np.random.default_rng(2)
+    dev = np.cumsum(rng.normal(0.0, 2e-5, 600))
+    samples = [(Measurement(k * T, float(kin.angle_from_piston(s0 + d)), 0.0, 0.0, 0.0),
+                Reference(0.0, 0.0, (0.0,) * 4, (s0 + 1e-3 * math.sin(k * 0.01),
+                                                 0.1 * math.cos(k * 0.01), 0.0, 0.0), "apply"))
+               for k, d in enumerate(dev)]
+    inputs = np.array([(m.time, m.pedal_angle, m.p1, m.p2, m.pad_force, *r.piston)
+                       for m, r in samples])
+    ctl.reset(*samples[0])
+    expected = np.array([[c.valve, c.valve_unsaturated, *c.terms.values()]
+                         for c in (ctl.update(m, r) for m, r in samples)])
+    np.testing.assert_array_equal(run(ctl.params, inputs), expected)
