@@ -18,11 +18,54 @@ machine code.  Conventions:
 ``cache=True`` keeps the machine code in ``__pycache__`` so a second process
 (a sweep worker, the next run) loads it instead of compiling; addresses are
 always passed in as integers, never compiled in, so the cache stays valid.
+numba alone would check only the stamp of a function's own file, so a compiled
+caller would keep a stale copy of a callee edited in another file: the
+package's cache entries are stamped with a hash of all its sources instead
+(any edit of bbw_mj/ or controllers/ recompiles what is used next).
 """
 
 from __future__ import annotations
 
+import hashlib
+from pathlib import Path
+
 import numba
+from numba.core.caching import CacheImpl, InTreeCacheLocator
+
+#: The source trees whose compiled functions share one cache stamp.
+SOURCE_ROOTS = (Path(__file__).resolve().parent, Path(__file__).resolve().parents[1] / "controllers")
+
+
+def sources_stamp() -> str:
+    """SHA-256 over the path and bytes of every .py file of :data:`SOURCE_ROOTS`."""
+    h = hashlib.sha256()
+    for root in SOURCE_ROOTS:
+        for path in sorted(root.rglob("*.py")):
+            h.update(str(path.relative_to(root.parent)).encode())
+            h.update(path.read_bytes())
+    return h.hexdigest()
+
+
+class _PackageCacheLocator(InTreeCacheLocator):
+    """numba's in-tree cache, invalidated by a change of any of the package's sources."""
+
+    _stamp: str | None = None
+
+    @classmethod
+    def from_function(cls, py_func, py_file):
+        path = Path(py_file).resolve()
+        if not any(root in path.parents for root in SOURCE_ROOTS):
+            return None
+        return super().from_function(py_func, py_file)
+
+    def get_source_stamp(self):
+        if _PackageCacheLocator._stamp is None:
+            _PackageCacheLocator._stamp = sources_stamp()
+        return _PackageCacheLocator._stamp
+
+
+if _PackageCacheLocator not in CacheImpl._locator_classes:
+    CacheImpl._locator_classes.insert(0, _PackageCacheLocator)
 
 
 def jit(fn):

@@ -22,6 +22,7 @@ try:
 except ImportError:  # pragma: no cover - exercised where numba is absent
     numba = None
 
+from bbw_mj.jit import jit
 from bbw_mj.physics import hydraulics
 
 #: Layout of the state vector shared with Python: force, q1, q2, q_leak, opening, cavitation.
@@ -39,7 +40,7 @@ if numba is not None:
                     hydraulics.implicit_chamber_pressure, hydraulics.entrained_air_modulus):
         register_jitable(_helper)
     del _helper
-    _step = numba.njit(cache=True)(hydraulics.hydraulic_step)
+    _step = jit(hydraulics.hydraulic_step)
     _SIG = types.float64(types.voidptr, types.voidptr, types.int32)
 
 
