@@ -361,6 +361,7 @@ class FeedbackLinearizingController:
     """
 
     name = "feedback-linearization"
+    term_names = TERMS   #: names of the update's ``out`` slots (the logged terms)
 
     def __init__(self, model: Testbed, period: float,
                  config: FeedbackLinearizationConfig | None = None):
@@ -413,6 +414,11 @@ class FeedbackLinearizingController:
         sd, vd, ad, jd = ref.piston
         valve, U = fl_update(self.params, self.state, out, meas.time, meas.pedal_angle,
                              meas.p1, meas.p2, meas.pad_force, sd, vd, ad, jd)
+        return Command(valve, U, self.terms_of(out))
+
+    @staticmethod
+    def terms_of(out) -> dict:
+        """The named terms of one update from its ``out`` array (:data:`TERMS` order)."""
         terms = dict(zip(TERMS, out.tolist()))
         terms["branch"] = int(out[T_BRANCH])
-        return Command(valve, U, terms)
+        return terms

@@ -272,6 +272,7 @@ class OpenLoopValve:
     """Plays a valve program: U(t_k) saturated to [−1, 1], held for one period."""
 
     name = "open-loop"
+    term_names = TERMS   #: names of the update's ``out`` slots (the logged terms)
     config = None    #: the program is the configuration (logged as the controller's terms)
 
     def __init__(self, period: float, program):
@@ -290,6 +291,11 @@ class OpenLoopValve:
         self._out = np.zeros(len(TERMS))
         self._k = 0
 
+    @staticmethod
+    def terms_of(out) -> dict:
+        """The named terms of one compiled update from its ``out`` array."""
+        return {"program_time": float(out[0])}
+
     def value(self, t: float) -> float:
         """The program's (unsaturated) U at time t, s."""
         return self.program.value(t, self.period)
@@ -304,7 +310,7 @@ class OpenLoopValve:
             out = self._out
             valve, u = open_loop_update(self.params, self.state, out, 0.0, 0.0, 0.0, 0.0, 0.0,
                                         0.0, 0.0, 0.0, 0.0)
-            return Command(valve, u, {"program_time": float(out[0])})
+            return Command(valve, u, self.terms_of(out))
         t = self._k * self.period
         self._k += 1
         u = self.value(t)

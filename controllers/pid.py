@@ -126,6 +126,7 @@ class PidController:
     """
 
     name = "pid"
+    term_names = TERMS   #: names of the update's ``out`` slots (the logged terms)
 
     def __init__(self, model: Testbed, period: float, config: PidConfig | None = None,
                  gains: PidGains | None = None):
@@ -155,5 +156,10 @@ class PidController:
         sd, vd, ad, jd = ref.piston
         valve, U = pid_update(self.params, self.state, out, meas.time, meas.pedal_angle,
                               meas.p1, meas.p2, meas.pad_force, sd, vd, ad, jd)
-        return Command(valve, U, dict(zip(TERMS, out.tolist())))
+        return Command(valve, U, self.terms_of(out))
+
+    @staticmethod
+    def terms_of(out) -> dict:
+        """The named terms of one update from its ``out`` array (:data:`TERMS` order)."""
+        return dict(zip(TERMS, out.tolist()))
 

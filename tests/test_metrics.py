@@ -121,15 +121,31 @@ def synthetic_channels(n, seed):
     return ch
 
 
+#: Metrics that evaluate eq. (1)'s law: the sink uses the solver's compiled kernel (the
+#: law the solver integrates), the reference the profile's numpy functions, whose SIMD
+#: expm1/pow differ from the C library's in the last bits.
+LAW_METRICS = ("feel_force_residual_rms_N", "feel_force_residual_peak_N")
+
+
+def assert_metrics_equal(got: dict, want: list) -> None:
+    """Every metric bit for bit, but the two of eq. (1)'s law within 4e-15 relative."""
+    assert len(got) == len(want)
+    for (name, g), w in zip(got.items(), want):
+        if name in LAW_METRICS:
+            assert g == pytest.approx(w, rel=4e-15, abs=0.0), name
+        else:
+            assert np.float64(g).view(np.uint64) == np.float64(w).view(np.uint64), name
+
+
 @pytest.mark.parametrize("feel", [None, "conventional", "soft-long", "firm-short"])
 def test_compiled_metrics_equal_the_python_sink_bit_for_bit(feel):
     from bbw_mj.loop.metrics import metrics_from_channels
     prof = load_feel_profile(feel) if feel else None
     for n, seed in ((1, 0), (2, 1), (3, 2), (3000, 3)):
         ch = synthetic_channels(n, seed)
-        got = list(metrics_from_channels(ch, 1e-4, prof).values())
+        got = metrics_from_channels(ch, 1e-4, prof)
         want = reference_metrics(ch, 1e-4, prof)
-        assert np.array(got).view(np.uint64).tolist() == np.array(want).view(np.uint64).tolist()
+        assert_metrics_equal(got, want)
 
 
 def test_compiled_metrics_of_a_run_bit_for_bit(reference_testbed):
@@ -139,9 +155,7 @@ def test_compiled_metrics_of_a_run_bit_for_bit(reference_testbed):
                             duration=0.12).simulate()
     want = reference_metrics(r.channels, r.timing.control_period, prof)
     want[-4:-2] = [float(r.cavitation_steps), float(sum(r.warnings.values()))]
-    assert list(r.metrics.values()) == want
-    assert np.array(list(r.metrics.values())).view(np.uint64).tolist() == \
-        np.array(want).view(np.uint64).tolist()
+    assert_metrics_equal(r.metrics, want)
 
 
 def test_metrics_state_layout():

@@ -22,7 +22,7 @@ import math
 
 import numpy as np
 
-from bbw_mj.feel.solver import FEEL_APPLY, FEEL_RELEASE, feel_kernel
+from bbw_mj.feel.solver import FEEL_APPLY, FEEL_RELEASE, feel_kernel, pedal_feel_params
 from bbw_mj.jit import jit
 
 #: Threshold on |U_unsaturated| counted as saturation.
@@ -233,9 +233,9 @@ def feel_law(feel, sign, s, speed):
     """Eq. (1)'s force G(s) + d(s)·ṡ (N) of the apply (sign +1) or release (−1) set.
 
     The solver's compiled kernel on its params ``feel``
-    (:func:`bbw_mj.feel.solver.pedal_feel_params`); within ~1e-15 relative of the
-    profile's numpy functions that :class:`MetricsSink` evaluates (G = f ± F_c summed
-    once in the kernel; numpy's SIMD expm1 and pow against the C library's exp).
+    (:func:`bbw_mj.feel.solver.pedal_feel_params`): the law the solver integrates,
+    within ~1e-15 relative of the profile's numpy functions (numpy's SIMD expm1 and
+    pow against the C library's).
     """
     base = int(feel[FEEL_APPLY]) if sign > 0.0 else int(feel[FEEL_RELEASE])
     g, _, d, _ = feel_kernel(feel, base, s)
@@ -262,14 +262,16 @@ def metrics_feel_finish(params, feel, state):
 class MetricsSink:
     """Accumulates the metrics sample by sample (a :class:`bbw_mj.loop.simulate.Sink`).
 
-    The accumulators are :func:`metrics_sample` and :func:`feel_sample` /
-    :func:`feel_residual` on :attr:`state`; eq. (1)'s law at a due point is the
-    profile's own (numpy) functions.
+    The accumulators are :func:`metrics_sample` and :func:`metrics_feel_sample` on
+    :attr:`state` (eq. 1's law at a due point: :func:`feel_law`, the solver's kernel),
+    the same calls the compiled loop makes.
     """
 
     def __init__(self, profile=None):
         self.profile = profile
         self.params = metrics_params(profile)
+        #: The feel's compiled parameters (eq. 1's law at the residual's points).
+        self.feel = pedal_feel_params(profile) if profile is not None else np.zeros(1)
         self.state = metrics_state()
         self.period = None
 
@@ -288,21 +290,12 @@ class MetricsSink:
                        v["piston_velocity"], v["piston_position"], v["pad_force"],
                        v["loop_gap"])
         if self.profile is not None:
-            due = feel_sample(self.params, self.state, v["time"], v["pedal_travel"],
-                              v["pad_force_measured"])
-            if due[0]:
-                self._residual(*due)
-
-    def _residual(self, sign: float, s: float, speed: float, force: float) -> None:
-        st = self.profile.apply if sign > 0.0 else self.profile.release
-        law = float(st.spring_force(s) + sign * st.coulomb_force(s) + st.damping(s) * speed)
-        feel_residual(self.state, force - law)
+            metrics_feel_sample(self.params, self.feel, self.state, v["time"],
+                                v["pedal_travel"], v["pad_force_measured"])
 
     def finish(self, status: str, message: str = "") -> None:
         if self.profile is not None:
-            due = feel_finish(self.params, self.state)
-            if due[0]:
-                self._residual(*due)
+            metrics_feel_finish(self.params, self.feel, self.state)
 
     def metrics(self, warnings: dict | None = None, cavitation_steps: int = 0) -> dict[str, float]:
         a = [float(x) for x in self.state]

@@ -25,6 +25,7 @@ import numpy as np
 from bbw_mj.errors import ParameterError, SimulationDiverged
 from bbw_mj.feel.reference import ReferenceGenerator
 from bbw_mj.loop.channels import CHANNELS, FEEL_PHASE, check_sample, row_of
+from bbw_mj.loop.compiled import (BAD_COMMAND, BAD_FORCE, DIVERGED, RUN_DONE, CompiledLoop)
 from bbw_mj.loop.metrics import MetricsSink
 from bbw_mj.loop.timing import LoopTiming
 from bbw_mj.params.scenarios import Scenario
@@ -69,7 +70,7 @@ def simulate(testbed: Testbed, profile, scenario: Scenario, controller, *,
              sensors: SensorConfig | None = None, duration: float | None = None,
              sinks: Sequence[Sink] = (), reference_filter: dict | None = None,
              controller_testbed: Testbed | None = None, init=None,
-             record: bool = True) -> SimResult:
+             record: bool = True, compiled: bool = True) -> SimResult:
     """Run one closed-loop case; return every channel at the control rate.
 
     ``controller`` is an object of the protocol in :mod:`controllers.base`, built
@@ -80,6 +81,11 @@ def simulate(testbed: Testbed, profile, scenario: Scenario, controller, *,
     in the run's length: the sinks and the online metrics see every sample).
     Raises :class:`SimulationDiverged` (after finishing the sinks) when the
     state becomes non-finite or non-physical (:meth:`Rig.check_state`).
+
+    With ``compiled`` (the default) a run whose blocks all have a compiled form (the
+    built-in controllers, the compiled hydraulics) runs in chunks of
+    :func:`bbw_mj.loop.compiled.run_samples`, with the same results bit for bit;
+    any other controller runs sample by sample in Python.
     """
     if profile.s_max > testbed.geometry.travel_max + 1e-12:
         raise ParameterError("feel.s_max", profile.s_max,
@@ -139,86 +145,96 @@ def simulate(testbed: Testbed, profile, scenario: Scenario, controller, *,
         with hydraulics_installed(plant, data=data):
             rig.reset_to_rest(None if init is None else lambda: init(model, data, plant))
             refgen.reset(0.0)
-            for k in range(n_samples):
-                t = k * control_period
-                phi = qpos[pedal_qpos]
-                p1, p2 = act[aa], act[aa + 1]
-                gauge_force = -sensordata[gauge]
-                meas = sens.sample(t, phi, p1, p2, gauge_force)
-                ref = refgen.step(meas.pad_force)
-                if k == 0:
-                    controller.reset(meas, ref)
-                cmd = controller.update(meas, ref)
-                if not math.isfinite(cmd.valve):
-                    raise SimulationDiverged(t, f"non-finite valve command {cmd.valve!r} from "
-                                             f"controller '{controller.name}'",
-                                             rig.state())
-                ctrl[actuator] = cmd.valve
-                s_k = qpos[qa]
-                tf, pk = ref.travel_f, ref.piston
-                values = {
-                    "time": f(t),
-                    "driver_force": f(scenario.force_at(t)),
-                    "pad_force": f(gauge_force),
-                    "pad_force_measured": f(meas.pad_force),
-                    "pedal_angle": f(phi),
-                    "pedal_angle_measured": f(meas.pedal_angle),
-                    "pedal_travel": f(r2 * phi),
-                    "travel_feel": f(ref.travel),
-                    "travel_feel_velocity": f(ref.travel_velocity),
-                    "travel_ref": f(tf[0]),
-                    "travel_ref_velocity": f(tf[1]),
-                    "travel_ref_acceleration": f(tf[2]),
-                    "travel_ref_jerk": f(tf[3]),
-                    "piston_position_ref": f(pk[0]),
-                    "piston_velocity_ref": f(pk[1]),
-                    "piston_acceleration_ref": f(pk[2]),
-                    "piston_jerk_ref": f(pk[3]),
-                    "piston_position": f(s_k),
-                    "piston_velocity": f(qvel[da]),
-                    "tracking_error": f(pk[0] - s_k),
-                    "p1": f(p1),
-                    "p2": f(p2),
-                    "p1_measured": f(meas.p1),
-                    "p2_measured": f(meas.p2),
-                    "valve_command": f(cmd.valve),
-                    "valve_command_unsaturated": f(cmd.valve_unsaturated),
-                    "valve_opening": f(plant.valve_opening) if k else 0.0,
-                    "flow_1": f(plant.q1),
-                    "flow_2": f(plant.q2),
-                    "piston_force": f(p1 * A1 - p2 * A2),
-                    "seal_friction": seal_friction(),
-                    "loop_gap": loop_gap(),
-                    "feel_phase": FEEL_PHASE[ref.phase],
-                }
-                if k == 0:
-                    check_sample(values)
-                if record:
-                    rows[k] = row_of(values)
-                    for name, value in cmd.terms.items():
-                        arr = terms.get(name)
-                        if arr is None:
-                            arr = terms[name] = np.full(n_samples, np.nan)
-                        arr[k] = value
-                for sink in sinks:
-                    sink.sample(k, values, cmd.terms)
-                if k == n_samples - 1:
-                    break
-                # The driver's force at the period's midpoint, held over the period
-                # (midpoint rule: O(T²·F̈) ≈ 1e-3 N on fast-apply), perpendicular
-                # to the lever; then the physics steps of the period.  The sensors
-                # are read at samples only, so MuJoCo computes them in the last
-                # step alone (they do not act on the dynamics: same state, bit for
-                # bit; the force sensor's pass is ~8 % of a step, docs/performance.md).
-                apply_pad_force(scenario.force_at(t + half_period))
-                w0 = perf_counter()
-                if n_sub > 1:
-                    opt.disableflags = flags_without_sensors
-                    mujoco.mj_step(model, data, nstep=n_sub - 1)
-                    opt.disableflags = flags
-                mujoco.mj_step(model, data)
-                wall_physics += perf_counter() - w0
-                check_state(t + control_period)
+            compiled_loop = None if not compiled else CompiledLoop.of(
+                model=model, data=data, rig=rig, plant=plant, controller=controller,
+                refgen=refgen, sensors=sens, sensor_config=sensor_cfg, scenario=scenario,
+                metrics_sink=metrics_sink, timing=timing, n_samples=n_samples,
+                record_terms=record or bool(sinks[1:]))
+            info["compiled"] = compiled_loop is not None
+            if compiled_loop is not None:
+                k = _run_compiled(compiled_loop, n_samples, control_period, sinks[1:], rig,
+                                  rows if record else None, terms if record else None)
+            else:
+                for k in range(n_samples):
+                    t = k * control_period
+                    phi = qpos[pedal_qpos]
+                    p1, p2 = act[aa], act[aa + 1]
+                    gauge_force = -sensordata[gauge]
+                    meas = sens.sample(t, phi, p1, p2, gauge_force)
+                    ref = refgen.step(meas.pad_force)
+                    if k == 0:
+                        controller.reset(meas, ref)
+                    cmd = controller.update(meas, ref)
+                    if not math.isfinite(cmd.valve):
+                        raise SimulationDiverged(t, f"non-finite valve command {cmd.valve!r} from "
+                                                 f"controller '{controller.name}'",
+                                                 rig.state())
+                    ctrl[actuator] = cmd.valve
+                    s_k = qpos[qa]
+                    tf, pk = ref.travel_f, ref.piston
+                    values = {
+                        "time": f(t),
+                        "driver_force": f(scenario.force_at(t)),
+                        "pad_force": f(gauge_force),
+                        "pad_force_measured": f(meas.pad_force),
+                        "pedal_angle": f(phi),
+                        "pedal_angle_measured": f(meas.pedal_angle),
+                        "pedal_travel": f(r2 * phi),
+                        "travel_feel": f(ref.travel),
+                        "travel_feel_velocity": f(ref.travel_velocity),
+                        "travel_ref": f(tf[0]),
+                        "travel_ref_velocity": f(tf[1]),
+                        "travel_ref_acceleration": f(tf[2]),
+                        "travel_ref_jerk": f(tf[3]),
+                        "piston_position_ref": f(pk[0]),
+                        "piston_velocity_ref": f(pk[1]),
+                        "piston_acceleration_ref": f(pk[2]),
+                        "piston_jerk_ref": f(pk[3]),
+                        "piston_position": f(s_k),
+                        "piston_velocity": f(qvel[da]),
+                        "tracking_error": f(pk[0] - s_k),
+                        "p1": f(p1),
+                        "p2": f(p2),
+                        "p1_measured": f(meas.p1),
+                        "p2_measured": f(meas.p2),
+                        "valve_command": f(cmd.valve),
+                        "valve_command_unsaturated": f(cmd.valve_unsaturated),
+                        "valve_opening": f(plant.valve_opening) if k else 0.0,
+                        "flow_1": f(plant.q1),
+                        "flow_2": f(plant.q2),
+                        "piston_force": f(p1 * A1 - p2 * A2),
+                        "seal_friction": seal_friction(),
+                        "loop_gap": loop_gap(),
+                        "feel_phase": FEEL_PHASE[ref.phase],
+                    }
+                    if k == 0:
+                        check_sample(values)
+                    if record:
+                        rows[k] = row_of(values)
+                        for name, value in cmd.terms.items():
+                            arr = terms.get(name)
+                            if arr is None:
+                                arr = terms[name] = np.full(n_samples, np.nan)
+                            arr[k] = value
+                    for sink in sinks:
+                        sink.sample(k, values, cmd.terms)
+                    if k == n_samples - 1:
+                        break
+                    # The driver's force at the period's midpoint, held over the period
+                    # (midpoint rule: O(T²·F̈) ≈ 1e-3 N on fast-apply), perpendicular
+                    # to the lever; then the physics steps of the period.  The sensors
+                    # are read at samples only, so MuJoCo computes them in the last
+                    # step alone (they do not act on the dynamics: same state, bit for
+                    # bit; the force sensor's pass is ~8 % of a step, docs/performance.md).
+                    apply_pad_force(scenario.force_at(t + half_period))
+                    w0 = perf_counter()
+                    if n_sub > 1:
+                        opt.disableflags = flags_without_sensors
+                        mujoco.mj_step(model, data, nstep=n_sub - 1)
+                        opt.disableflags = flags
+                    mujoco.mj_step(model, data)
+                    wall_physics += perf_counter() - w0
+                    check_state(t + control_period)
     except SimulationDiverged as err:
         status, message = "diverged", str(err)
         raise
@@ -242,3 +258,50 @@ def simulate(testbed: Testbed, profile, scenario: Scenario, controller, *,
     return SimResult(ch, terms, timing, warnings, plant.cavitation_steps, info,
                      metrics_sink.metrics(warnings, plant.cavitation_steps), profile)
 
+
+#: Samples per call of the compiled loop (0.05 s at 10 kHz: the sinks see them a chunk late).
+CHUNK_SAMPLES = 500
+
+
+def _run_compiled(loop: CompiledLoop, n_samples: int, period: float, sinks, rig: Rig,
+                  rows: np.ndarray | None, terms: dict | None) -> int:
+    """Run every sample in compiled chunks; record and hand each to ``sinks`` (the online
+    metrics are computed inside); returns the last sample's index.  Raises what the
+    Python loop raises at the same sample."""
+    n_chunk = min(CHUNK_SAMPLES, n_samples)
+    buffer = np.empty((n_chunk, len(CHANNELS)))
+    term_buffer = np.empty((n_chunk, loop.n_terms))
+    names = loop.controller.term_names
+    terms_of = loop.controller.terms_of
+    k0 = 0
+    while True:
+        k1 = min(k0 + n_chunk, n_samples)
+        outcome, k, code = loop.run(k0, k1, buffer, term_buffer)
+        filled = (k + 1 if outcome in (RUN_DONE, DIVERGED) else k) - k0
+        if rows is not None:
+            rows[k0:k0 + filled] = buffer[:filled]
+            for j, name in enumerate(names):
+                arr = terms.get(name)
+                if arr is None:
+                    arr = terms[name] = np.full(n_samples, np.nan)
+                arr[k0:k0 + filled] = term_buffer[:filled, j]
+        if sinks:
+            for i in range(filled):
+                values = dict(zip(CHANNELS, buffer[i].tolist()))
+                step_terms = terms_of(term_buffer[i])
+                for sink in sinks:
+                    sink.sample(k0 + i, values, step_terms)
+        if outcome == RUN_DONE:
+            return k
+        t = k * period
+        if outcome == DIVERGED:
+            raise rig.divergence(t + period, code)
+        if outcome == BAD_COMMAND:
+            valve = float(buffer[k - k0, 24])
+            raise SimulationDiverged(t, f"non-finite valve command {valve!r} from controller "
+                                     f"'{loop.controller.name}'", rig.state())
+        if outcome == BAD_FORCE:
+            from bbw_mj.feel.solver import check_step_inputs
+            check_step_inputs(float(buffer[k - k0, 3]), period)   # raises as the Python path
+            raise SimulationDiverged(t, "non-finite measured pad force", rig.state())
+        k0 = k

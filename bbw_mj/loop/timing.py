@@ -15,6 +15,10 @@ from pathlib import Path
 from bbw_mj.errors import ParameterError
 
 
+#: Most physics steps per control period (1 µs control at 1 ps steps; far beyond use).
+MAX_SUBSTEPS = 1_000_000
+
+
 @dataclass(frozen=True)
 class LoopTiming:
     """Physics step and control period, s; raises :class:`ParameterError` unless
@@ -34,6 +38,11 @@ class LoopTiming:
         if not (self.control_period > 0 and math.isfinite(self.control_period)):
             raise ParameterError("control_period", self.control_period, "> 0 s")
         n = self.control_period / self.physics_step
+        if n > MAX_SUBSTEPS:
+            raise ParameterError("physics_step", self.physics_step,
+                                 f">= control period / {MAX_SUBSTEPS:g} = "
+                                 f"{self.control_period / MAX_SUBSTEPS:g} s",
+                                 f"{n:.3g} physics steps per control period")
         if n < 1 - 1e-9 or abs(n - round(n)) > 1e-6 * n:
             raise ParameterError("control_period", self.control_period,
                                  f"a whole multiple of the physics step {self.physics_step:g} s",

@@ -1,0 +1,251 @@
+"""The compiled sample loop: a chunk of control samples and their physics steps in one call.
+
+:func:`run_samples` is the body of :func:`bbw_mj.loop.simulate.simulate`'s loop
+in compiled code: for each sample it reads the rig (pedal angle, pressures, the
+strain gauge), runs the sensor models, the reference generator (eq. 1, the
+state-variable filter, the kinematics), the controller (feedback linearization,
+PI or the open-loop player), writes the sample's channels (in
+:data:`bbw_mj.loop.channels.CHANNELS` order) and the controller's terms into
+the chunk's buffers, updates the online metrics, pushes the pad and steps
+MuJoCo's C ``mj_step`` through the period (sensors computed in its last step
+only), then checks the state.  Every block is the same compiled function the
+Python classes call (:mod:`bbw_mj.jit`), on the arrays those classes own, so the
+two paths give the same bits.  No Python runs inside a chunk; the GIL is released.
+"""
+
+from __future__ import annotations
+
+import math
+
+import mujoco
+import numba
+import numpy as np
+
+from bbw_mj.feel.reference import reference_step
+from bbw_mj.jit import jit
+from bbw_mj.loop.metrics import metrics_feel_sample, metrics_sample
+from bbw_mj.params.scenarios import scenario_force
+from bbw_mj.rig.accessor import STATE_OK, gap_between, push_pad, seal_friction_force, state_code
+from bbw_mj.rig.native import as_pointer, call_model_data
+from bbw_mj.rig.sensors import sensor_sample
+from controllers.feedback_linearization import fl_reset, fl_update
+from controllers.open_loop import open_loop_reset, open_loop_update
+from controllers.pid import pid_reset, pid_update
+
+#: Controller kinds of the compiled loop.
+FEEDBACK_LINEARIZATION, PID, OPEN_LOOP = 0, 1, 2
+
+#: Slots of the ``ints`` argument (indices into MjData arrays and flags).
+(I_SUBSTEPS, I_PEDAL_QPOS, I_PISTON_QPOS, I_PISTON_DOF, I_ACT, I_GAUGE, I_ACTUATOR, I_PAD_BODY,
+ I_PAD_SITE, I_EYE_SITE, I_END_SITE, I_CONTROLLER, I_NOISY_SENSORS, I_FEEL_RESIDUAL,
+ I_RECORD_TERMS, I_FLAGS, I_FLAGS_NO_SENSORS, N_INTS) = range(18)
+#: Slots of the ``floats`` argument (SI).
+(F_PERIOD, F_R2, F_A1, F_A2, F_INV_R2, F_P_MAX, F_S_HI, N_FLOATS) = range(8)
+#: Slots of the ``addresses`` argument (uint64).
+A_MJ_STEP, A_MODEL, A_DATA, A_DISABLEFLAGS, N_ADDRESSES = range(5)
+
+#: Outcomes of a chunk (the first element :func:`run_samples` returns).
+CHUNK_DONE, RUN_DONE, DIVERGED, BAD_COMMAND, BAD_FORCE = range(5)
+
+#: Columns of the plant state the compiled hydraulic callbacks write
+#: (bbw_mj.rig.plant_native.STATE_FIELDS: force, q1, q2, q_leak, opening, cavitation).
+PLANT_Q1, PLANT_Q2, PLANT_OPENING = 1, 2, 4
+
+
+@jit
+def _write_int32(address, value):
+    """Store ``value`` in the int32 at ``address`` (here: mjModel's disable flags)."""
+    numba.carray(as_pointer(address), (1,), np.int32)[0] = value
+
+
+@jit
+def run_samples(k0, k1, n_samples, ints, floats, addresses, warnings, efc,
+                qpos, qvel, act, sensordata, ctrl, xfrc, site_xmat, site_xpos, qfrc_damper,
+                plant_state, scenario, sensor_params, sensor_state, rng,
+                feel_params, feel_state, svf_params, svf_state, kin_params,
+                ctrl_params, ctrl_state, ctrl_out, metrics_params, metrics_feel, metrics_state,
+                rows, terms):
+    """Samples k0 … k1 − 1 of a run of ``n_samples``; returns (outcome, k, code).
+
+    ``rows[k − k0]`` gets the sample's channels, ``terms[k − k0]`` the controller's
+    terms (when I_RECORD_TERMS).  outcome CHUNK_DONE: k1 reached, RUN_DONE: the last
+    sample recorded, DIVERGED: the state check after sample k's steps failed with
+    :func:`bbw_mj.rig.accessor.state_code` ``code``, BAD_COMMAND: the controller's
+    command at sample k is not finite, BAD_FORCE: the measured pad force at k is
+    not finite (the caller raises the error the Python path raises).
+    """
+    T = floats[F_PERIOD]
+    half = 0.5 * T
+    n_sub = ints[I_SUBSTEPS]
+    kind = ints[I_CONTROLLER]
+    fn, model, data = addresses[A_MJ_STEP], addresses[A_MODEL], addresses[A_DATA]
+    flags_at = addresses[A_DISABLEFLAGS]
+    pq, sq, sd, a = ints[I_PEDAL_QPOS], ints[I_PISTON_QPOS], ints[I_PISTON_DOF], ints[I_ACT]
+    A1, A2, r2 = floats[F_A1], floats[F_A2], floats[F_R2]
+    for k in range(k0, k1):
+        t = k * T
+        phi = qpos[pq]
+        p1 = act[a]
+        p2 = act[a + 1]
+        gauge = -sensordata[ints[I_GAUGE]]
+        if ints[I_NOISY_SENSORS] != 0:
+            mt, mphi, mp1, mp2, mF = sensor_sample(sensor_params, sensor_state, rng, t, phi,
+                                                   p1, p2, gauge)
+        else:
+            mt, mphi, mp1, mp2, mF = t, phi, p1, p2, gauge
+        if not math.isfinite(mF):
+            rows[k - k0, 3] = mF
+            return BAD_FORCE, k, 0
+        s, sdot, x0, x1, x2, x3, r0, r1, r2d, r3, phase = reference_step(
+            feel_params, feel_state, svf_params, svf_state, kin_params, T, floats[F_INV_R2], mF)
+        if kind == FEEDBACK_LINEARIZATION:
+            if k == 0:
+                fl_reset(ctrl_params, ctrl_state, mt, mphi, mp1, mp2, mF, r0, r1, r2d, r3)
+            valve, U = fl_update(ctrl_params, ctrl_state, ctrl_out, mt, mphi, mp1, mp2, mF,
+                                 r0, r1, r2d, r3)
+        elif kind == PID:
+            if k == 0:
+                pid_reset(ctrl_params, ctrl_state, mt, mphi, mp1, mp2, mF, r0, r1, r2d, r3)
+            valve, U = pid_update(ctrl_params, ctrl_state, ctrl_out, mt, mphi, mp1, mp2, mF,
+                                  r0, r1, r2d, r3)
+        else:
+            if k == 0:
+                open_loop_reset(ctrl_params, ctrl_state, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
+                                0.0)
+            valve, U = open_loop_update(ctrl_params, ctrl_state, ctrl_out, 0.0, 0.0, 0.0, 0.0,
+                                        0.0, 0.0, 0.0, 0.0, 0.0)
+        if not math.isfinite(valve):
+            rows[k - k0, 24] = valve
+            return BAD_COMMAND, k, 0
+        ctrl[ints[I_ACTUATOR]] = valve
+        s_k = qpos[sq]
+        v_k = qvel[sd]
+        friction = seal_friction_force(data, efc, qfrc_damper, sd)
+        gap = gap_between(site_xpos, ints[I_EYE_SITE], ints[I_END_SITE])
+        row = rows[k - k0]
+        row[0] = t
+        row[1] = scenario_force(scenario, t)
+        row[2] = gauge
+        row[3] = mF
+        row[4] = phi
+        row[5] = mphi
+        row[6] = r2 * phi
+        row[7] = s
+        row[8] = sdot
+        row[9] = x0
+        row[10] = x1
+        row[11] = x2
+        row[12] = x3
+        row[13] = r0
+        row[14] = r1
+        row[15] = r2d
+        row[16] = r3
+        row[17] = s_k
+        row[18] = v_k
+        row[19] = r0 - s_k
+        row[20] = p1
+        row[21] = p2
+        row[22] = mp1
+        row[23] = mp2
+        row[24] = valve
+        row[25] = U
+        row[26] = plant_state[PLANT_OPENING] if k else 0.0
+        row[27] = plant_state[PLANT_Q1]
+        row[28] = plant_state[PLANT_Q2]
+        row[29] = p1 * A1 - p2 * A2
+        row[30] = friction
+        row[31] = gap
+        row[32] = float(phase)
+        if ints[I_RECORD_TERMS] != 0:
+            terms[k - k0, :] = ctrl_out
+        metrics_sample(metrics_state, t, row[19], row[6], s, valve, U, p1, p2, row[29], row[27],
+                       row[28], v_k, s_k, gauge, gap)
+        if ints[I_FEEL_RESIDUAL] != 0:
+            metrics_feel_sample(metrics_params, metrics_feel, metrics_state, t, row[6], mF)
+        if k == n_samples - 1:
+            return RUN_DONE, k, 0
+        # The driver's force at the period's midpoint, perpendicular to the lever;
+        # the period's steps, the sensors computed in the last one only.
+        push_pad(xfrc, site_xmat, ints[I_PAD_BODY], ints[I_PAD_SITE],
+                 scenario_force(scenario, t + half))
+        if n_sub > 1:
+            _write_int32(flags_at, ints[I_FLAGS_NO_SENSORS])
+            for _ in range(n_sub - 1):
+                call_model_data(fn, model, data)
+            _write_int32(flags_at, ints[I_FLAGS])
+        call_model_data(fn, model, data)
+        code = state_code(warnings, act, qpos, qvel, a, sq, sd, floats[F_P_MAX], floats[F_S_HI])
+        if code != STATE_OK:
+            return DIVERGED, k, code
+    return CHUNK_DONE, k1, 0
+
+
+class CompiledLoop:
+    """The arguments of :func:`run_samples` for one run, gathered from the Python blocks.
+
+    :meth:`of` returns None where a block has no compiled form (a user controller,
+    duck-typed kinematics, the Python hydraulic callbacks): the loop then runs in
+    Python, the same equations, slower.
+    """
+
+    def __init__(self, args: tuple, controller, n_terms: int):
+        self._args = args
+        self.controller = controller
+        self.n_terms = n_terms
+
+    @classmethod
+    def of(cls, *, model, data, rig, plant, controller, refgen, sensors, sensor_config,
+           scenario, metrics_sink, timing, n_samples, record_terms: bool):
+        """The compiled loop of a run, or None (call inside ``hydraulics_installed``)."""
+        from bbw_mj.physics.kinematics import LeverKinematics
+        from bbw_mj.rig.native import disableflags_address, function_address
+        from controllers.feedback_linearization import FeedbackLinearizingController
+        from controllers.open_loop import OpenLoopValve
+        from controllers.pid import PidController
+        kinds = {FeedbackLinearizingController: FEEDBACK_LINEARIZATION, PidController: PID,
+                 OpenLoopValve: OPEN_LOOP}
+        kind = kinds.get(type(controller))
+        plant_state = getattr(plant, "_native_state", None)
+        if (kind is None or plant_state is None or not isinstance(refgen.kin, LeverKinematics)
+                or getattr(controller, "params", None) is None):
+            return None
+        idx = rig.index
+        ints = np.zeros(N_INTS, dtype=np.int64)
+        ints[I_SUBSTEPS] = timing.substeps
+        ints[I_PEDAL_QPOS], ints[I_PISTON_QPOS] = idx.pedal_qpos, plant.qpos_adr
+        ints[I_PISTON_DOF], ints[I_ACT] = plant.dof_adr, plant.act_adr
+        ints[I_GAUGE], ints[I_ACTUATOR] = idx.sensor_pad_force, plant.actuator_id
+        ints[I_PAD_BODY], ints[I_PAD_SITE] = idx.pad_body, idx.pad_site
+        ints[I_EYE_SITE], ints[I_END_SITE] = idx.rod_eye_site, idx.rod_end_site
+        ints[I_CONTROLLER] = kind
+        ints[I_NOISY_SENSORS] = 0 if sensor_config.ideal else 1
+        ints[I_FEEL_RESIDUAL] = 1 if metrics_sink.profile is not None else 0
+        ints[I_RECORD_TERMS] = 1 if record_terms else 0
+        flags = int(model.opt.disableflags)
+        ints[I_FLAGS] = flags
+        ints[I_FLAGS_NO_SENSORS] = flags | int(mujoco.mjtDisableBit.mjDSBL_SENSOR)
+        tb = rig.testbed
+        floats = np.zeros(N_FLOATS)
+        floats[F_PERIOD] = timing.control_period
+        floats[F_R2], floats[F_A1], floats[F_A2] = tb.geometry.r2, tb.cylinder.A1, tb.cylinder.A2
+        floats[F_INV_R2] = refgen.inv_r2
+        floats[F_P_MAX], floats[F_S_HI] = rig.p_max, tb.cylinder.stroke + 1e-3
+        addresses = np.zeros(N_ADDRESSES, dtype=np.uint64)
+        addresses[A_MJ_STEP] = function_address("mj_step")
+        addresses[A_MODEL], addresses[A_DATA] = model._address, data._address
+        addresses[A_DISABLEFLAGS] = disableflags_address(model)
+        n_terms = len(controller.term_names)
+        args = (n_samples, ints, floats, addresses, rig.warning_addresses, rig.efc,
+                data.qpos, data.qvel, data.act, data.sensordata, data.ctrl, data.xfrc_applied,
+                data.site_xmat, data.site_xpos, data.qfrc_damper, plant_state,
+                scenario.params, sensors.params, sensors.state, sensors.rng_pointers,
+                refgen.feel.params_array, refgen.feel.state_array, refgen.svf.params_array,
+                refgen.svf.state_array, refgen.kin.params_array,
+                controller.params, controller.state, np.zeros(n_terms),
+                metrics_sink.params, metrics_sink.feel, metrics_sink.state)
+        return cls(args, controller, n_terms)
+
+    def run(self, k0: int, k1: int, rows: np.ndarray, terms: np.ndarray):
+        """Samples k0 … k1 − 1 into ``rows`` / ``terms``: (outcome, k, code) of
+        :func:`run_samples`."""
+        return run_samples(k0, k1, *self._args, rows, terms)
