@@ -30,6 +30,7 @@ import hashlib
 from pathlib import Path
 
 import numba
+import numba.extending
 from numba.core.caching import CacheImpl, InTreeCacheLocator
 
 #: The source trees whose compiled functions share one cache stamp.
@@ -71,3 +72,9 @@ if _PackageCacheLocator not in CacheImpl._locator_classes:
 def jit(fn):
     """``fn`` compiled in nopython mode, cached on disk, releasing the GIL."""
     return numba.njit(cache=True, nogil=True)(fn)
+
+
+def jitable(fn):
+    """``fn`` unchanged for Python, and compiled inline where compiled code calls it
+    (numba's ``register_jitable``): for the pure equations shared by both paths."""
+    return numba.extending.register_jitable(fn)

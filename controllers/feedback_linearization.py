@@ -55,7 +55,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from numba.extending import register_jitable
 
 from bbw_mj.errors import ParameterError
 from bbw_mj.jit import jit
@@ -153,13 +152,9 @@ def observer_gains(T: float, bandwidth_hz: float) -> tuple[float, float, float]:
 
 
 # -- the compiled controller (bbw_mj.jit) ----------------------------------------------
-# The hydraulic helpers are plain arithmetic: compiled where these functions call them
-# (as rig/plant_native registers them for the plant's step).
-for _helper in (hydraulics.orifice, hydraulics.entrained_air_modulus):
-    register_jitable(_helper)
-del _helper
+# The hydraulic helpers are jitable (bbw_mj.jit.jitable): compiled where these call them.
 _orifice = hydraulics.orifice
-_entrained_air_modulus = hydraulics.entrained_air_modulus
+_fluid_modulus = hydraulics.fluid_modulus
 _mass_slopes = jit(mass_slopes)
 
 #: params slots (SI): control period T; cylinder A1, A2, stroke L, dead length L0; valve
@@ -194,11 +189,8 @@ MASS_STEP = 1e-5
 def fl_bulk_modulus(params, p):
     """E(p) of the controller's fluid model: :func:`bbw_mj.physics.hydraulics.bulk_modulus`
     for a scalar (constant 1/β, or entrained air with p floored at p_vapour + 1 Pa)."""
-    if params[P_AIR_FRACTION] == 0.0:
-        return params[P_BULK_MODULUS] + 0.0 * p
-    lo = params[P_P_VAPOUR] + 1.0
-    return _entrained_air_modulus(lo if lo > p else p, params[P_BULK_MODULUS],
-                                  params[P_AIR_FRACTION], params[P_POLYTROPIC], params[P_P_ATM])
+    return _fluid_modulus(p, params[P_BULK_MODULUS], params[P_AIR_FRACTION], params[P_POLYTROPIC],
+                          params[P_P_ATM], params[P_P_VAPOUR])
 
 
 @jit

@@ -28,6 +28,8 @@ import math
 
 import numpy as np
 
+from bbw_mj.jit import jitable
+
 from bbw_mj.params.testbed import Cylinder, Fluid, SealFriction, Valve
 
 
@@ -36,6 +38,7 @@ def positive_part(x):
     return (x + abs(x)) * 0.5
 
 
+@jitable
 def orifice(dp, p_cr):
     """Signed turbulent orifice law with laminar transition, √Pa:
     g(Δp) = Δp/(Δp² + p_cr²)^¼  (→ sign(Δp)·√|Δp| for |Δp| ≫ p_cr)."""
@@ -85,14 +88,21 @@ def bulk_modulus(p, fluid: Fluid):
     ``fluid.air_fraction`` = 0 gives the paper's constant 1/β; otherwise
     :func:`entrained_air_modulus` with p floored at ``p_vapour`` + 1 Pa.
     """
-    if fluid.air_fraction == 0.0:
-        return fluid.bulk_modulus + 0.0 * p
-    lo = fluid.p_vapour + 1.0
-    p = np.maximum(p, lo) if isinstance(p, np.ndarray) else (lo if lo > p else p)
-    return entrained_air_modulus(p, fluid.bulk_modulus, fluid.air_fraction,
-                                 fluid.polytropic_exponent, fluid.p_atm)
+    return fluid_modulus(p, fluid.bulk_modulus, fluid.air_fraction, fluid.polytropic_exponent,
+                         fluid.p_atm, fluid.p_vapour)
 
 
+@jitable
+def fluid_modulus(p, e_oil, air_fraction, n, p_atm, p_vapour):
+    """:func:`bulk_modulus` on plain numbers (floats or arrays; compiled code calls it):
+    ``e_oil`` if ``air_fraction`` is 0, else :func:`entrained_air_modulus` at
+    max(p, p_vapour + 1 Pa)."""
+    if air_fraction == 0.0:
+        return e_oil + 0.0 * p
+    return entrained_air_modulus(np.maximum(p, p_vapour + 1.0), e_oil, air_fraction, n, p_atm)
+
+
+@jitable
 def entrained_air_modulus(p, e_oil, air_fraction, n, p_atm):
     """Bulk modulus of oil with entrained air at pressure p > 0, Pa.
 
@@ -167,6 +177,7 @@ def chamber_inflow_slope(p, k, p_cr, open_in, open_out, p_supply, p_tank, leak):
                   + open_out * orifice_slope(p - p_tank, p_cr)) - leak)
 
 
+@jitable
 def spool_step(x, xd, u, a00, a01, a10, a11, b0, b1):
     """One exact zero-order-hold step of the spool (position x, rate ẋ) under command u.
 
@@ -181,6 +192,7 @@ def spool_step(x, xd, u, a00, a01, a10, a11, b0, b1):
     return xn, xdn
 
 
+@jitable
 def land_flows(fwd, back, p1, p2, k, p_cr, p_supply, p_tank):
     """(Q1, Q2), m³/s, for land openings fwd = P→A = B→T and back = A→T = P→B.
 
@@ -201,6 +213,7 @@ def land_flows(fwd, back, p1, p2, k, p_cr, p_supply, p_tank):
     return q1, q2
 
 
+@jitable
 def implicit_chamber_pressure(p, dt, gain, k, p_cr, open_in, open_out, p_supply, p_tank,
                               leak, extra, p_floor, tol=1e-6, max_iter=40, theta=1.0):
     """One θ-method step p' = p + dt·gain·((1−θ)·q(p) + θ·q(p')) of a chamber pressure, Pa.
@@ -316,12 +329,8 @@ def hydraulic_step(dt, A1, A2, L, L0, k, p_cr, underlap, p_supply, p_tank, p_flo
     # Chamber volumes and bulk modulus, eq. (6).
     v1 = A1 * (L0 + s)
     v2 = A2 * (L + L0 - s)
-    if air_fraction == 0.0:
-        e1 = e2 = e_oil
-    else:
-        lo = p_floor + 1.0
-        e1 = entrained_air_modulus(lo if lo > p1 else p1, e_oil, air_fraction, n_air, p_atm)
-        e2 = entrained_air_modulus(lo if lo > p2 else p2, e_oil, air_fraction, n_air, p_atm)
+    e1 = fluid_modulus(p1, e_oil, air_fraction, n_air, p_atm, p_floor)
+    e2 = fluid_modulus(p2, e_oil, air_fraction, n_air, p_atm, p_floor)
     # ṗ1 = E/V1·(Q1 − Q_L − A1·ṡ_k), ṗ2 = E/V2·(Q2 + Q_L + A2·ṡ_k), one θ-step each.
     p1n = implicit_chamber_pressure(p1, dt, e1 / v1, k, p_cr, fwd, back, p_supply, p_tank,
                                     leak, leak * p2 - A1 * vel, p_floor, 1e-6, 40, theta)

@@ -18,7 +18,6 @@ import numpy as np
 try:
     import numba
     from numba import types
-    from numba.extending import register_jitable
 except ImportError:  # pragma: no cover - exercised where numba is absent
     numba = None
 
@@ -34,12 +33,7 @@ N_CONSTANTS = 24
 if numba is not None:
     from bbw_mj.rig.native import as_pointer as _as_pointer
 
-    # hydraulic_step calls these as plain module globals: let numba compile them
-    # where jitted code calls them (the Python functions stay as they are).
-    for _helper in (hydraulics.spool_step, hydraulics.land_flows,
-                    hydraulics.implicit_chamber_pressure, hydraulics.entrained_air_modulus):
-        register_jitable(_helper)
-    del _helper
+    # hydraulic_step's helpers are jitable (bbw_mj.jit.jitable): compiled inline.
     _step = jit(hydraulics.hydraulic_step)
     _SIG = types.float64(types.voidptr, types.voidptr, types.int32)
 
