@@ -31,7 +31,11 @@ from pathlib import Path
 
 import numba
 import numba.extending
-from numba.core.caching import CacheImpl, InTreeCacheLocator
+try:                                   # numba >= 0.6x names these publicly
+    from numba.core.caching import CacheImpl, InTreeCacheLocator
+except ImportError:                    # pragma: no cover - older numba
+    from numba.core.caching import _CacheImpl as CacheImpl
+    from numba.core.caching import _InTreeCacheLocator as InTreeCacheLocator
 
 #: The source trees whose compiled functions share one cache stamp.
 SOURCE_ROOTS = (Path(__file__).resolve().parent, Path(__file__).resolve().parents[1] / "controllers")

@@ -67,13 +67,13 @@ def per_step_hydraulics(tb, n):
         return (time.perf_counter() - t0) / (n // 80 * 80) * 1e6
 
 
-def per_step_loop(tb, duration, log: bool):
+def per_step_loop(tb, duration, log: bool, compiled: bool = True):
     prof = load_feel_profile("conventional")
     with tempfile.TemporaryDirectory() as tmp:
         sinks = [McapSink(Path(tmp) / "b.mcap", units=CHANNELS, attachments={}, metadata={})] if log else []
         t0 = time.perf_counter()
         r = simulate(tb, prof, BUILTIN["fast-apply"], FeedbackLinearizingController(tb, 1e-4),
-                     duration=duration, sinks=sinks, record=not log)
+                     duration=duration, sinks=sinks, record=not log, compiled=compiled)
         wall = time.perf_counter() - t0
     steps = duration / r.timing.physics_step
     return wall / steps * 1e6, wall, r
@@ -166,7 +166,7 @@ def scipy_comparison(tb, duration):
               f" → MuJoCo {wall_s / wall_m:5.2f}x faster")
     if matched:
         print(f"  at matched accuracy (rtol {matched[0]:g}): MuJoCo {matched[1] / wall_m:5.2f}x "
-              f"faster than solve_ivp (target >= 10)")
+              f"faster than solve_ivp (target >= 15)")
 
 
 def main():
@@ -188,38 +188,39 @@ def main():
     for _ in range(args.repeat):
         rounds.append((per_step_bare(tb, n), per_step_hydraulics(tb, n),
                        per_step_loop(tb, args.duration, log=False),
-                       per_step_loop(tb, args.duration, log=True)))
+                       per_step_loop(tb, args.duration, log=True),
+                       per_step_loop(tb, args.duration, log=False, compiled=False)))
     a = min(r[0] for r in rounds)
     b = min(r[1] for r in rounds)
     c, wall_c, rc = min((r[2] for r in rounds), key=lambda x: x[0])
     d, wall_d, _ = min((r[3] for r in rounds), key=lambda x: x[0])
+    cp, _, rp = min((r[4] for r in rounds), key=lambda x: x[0])
+    assert rc.info["compiled"] and not rp.info["compiled"]
     print(f"best of {args.repeat} interleaved rounds")
     print(f"fast-apply, first {args.duration:g} s, physics step {rc.timing.physics_step * 1e6:g} µs, "
           f"control {1 / rc.timing.control_period:g} Hz")
     print(f"  (a) bare MuJoCo step            {a:8.2f} µs/step")
     print(f"  (b) + hydraulic callbacks       {b:8.2f} µs/step   (b)/(a) = {b / a:5.2f}")
-    print(f"  (c) full closed loop            {c:8.2f} µs/step   (c)/(a) = {c / a:5.2f}  (target <= 2.5)")
-    print(f"  (d) closed loop + MCAP log      {d:8.2f} µs/step   (d)/(a) = {d / a:5.2f}")
+    print(f"  (c) full closed loop, compiled  {c:8.2f} µs/step   (c)/(a) = {c / a:5.2f}  (target <= 1.3)")
+    print(f"  (d) closed loop + MCAP log      {d:8.2f} µs/step   (d)/(a) = {d / a:5.2f}  (target <= 1.5)")
+    print(f"  (c') the same loop in Python    {cp:8.2f} µs/step   (c')/(a) = {cp / a:5.2f}  "
+          f"(compiled {cp / c:4.2f}x faster)")
     rtf = args.duration / wall_d
-    print(f"  real-time factor of (d)         {rtf:8.3f}  (sim s per wall s; target >= 5)")
-    # Where the time goes, per control period: the loop times its own mj_step calls.
+    print(f"  real-time factor of (d)         {rtf:8.3f}  (sim s per wall s; target >= 2.5)")
+    # Where the time goes, per control period: differences of the layers (the compiled
+    # loop runs a chunk in one call, so it cannot time its parts from inside).
     n_sub = rc.timing.substeps
-    n_periods = rc.info["samples"] - 1
-    physics = rc.info["wall_physics_s"] / n_periods * 1e6            # µs per period
-    python = wall_c / n_periods * 1e6 - physics
-    logging = (d - c) * n_sub
     total = d * n_sub
     parts = [("MuJoCo's step, bare (mechanics, loop closure, friction)", a * n_sub),
-             ("hydraulic callbacks and the closed loop's extra constraints", physics - a * n_sub),
-             ("loop in Python: sensors, reference, controller, metrics", python),
-             ("MCAP logging (/sample and /controller, CDR)", logging)]
+             ("hydraulic callbacks", (b - a) * n_sub),
+             ("compiled chain: sensors, reference, controller, metrics, records", (c - b) * n_sub),
+             ("MCAP logging (/sample and /controller, CDR, in Python)", (d - c) * n_sub)]
     print(f"  where the time goes, per {rc.timing.control_period * 1e6:g} µs control period "
           f"({n_sub} physics steps) of (d):")
     for label, us in parts:
-        print(f"    {label:<60} {us:7.1f} µs  {us / total * 100:5.1f} %")
-    print(f"    real time needs <= {rc.timing.control_period * 1e6:g} µs, 5× real time "
-          f"<= {rc.timing.control_period * 1e6 / 5:g} µs; MuJoCo's bare step alone takes "
-          f"{a * n_sub:.0f} µs")
+        print(f"    {label:<66} {us:7.1f} µs  {us / total * 100:5.1f} %")
+    print(f"    real time needs <= {rc.timing.control_period * 1e6:g} µs, 2.5× real time "
+          f"<= {rc.timing.control_period * 1e6 / 2.5:g} µs")
     if not args.no_scipy:
         scipy_comparison(tb, args.duration)
     if args.long:
