@@ -210,6 +210,39 @@ class McapSink:
         add(cid, ns, data, ns)
         self._last_time = t
 
+    def samples(self, start: int, rows: np.ndarray, terms: np.ndarray, terms_of) -> None:
+        """A chunk of samples at once: ``rows`` (one per sample, columns in the order of
+        ``units``, SI) and the controller's ``terms`` rows, turned into named terms by
+        ``terms_of``; the same messages, byte for byte, as :meth:`sample` of each row."""
+        if not len(rows):
+            return
+        names = list(self.units)
+        keys = tuple(terms_of(terms[0]))
+        entry = self._ctrl_channels.get(keys)
+        if entry is None:            # a new set of names: registered after its first /sample,
+            self.sample(start, dict(zip(names, rows[0].tolist())), terms_of(terms[0]))
+            start, rows, terms = start + 1, rows[1:], terms[1:]     # as sample() does it
+            entry = self._ctrl_channels[keys]
+            if not len(rows):
+                return
+        cid, packer, _ = entry
+        if packer is None or len(keys) != terms.shape[1]:        # JSON terms: row by row
+            for i in range(len(rows)):
+                self.sample(start + i, dict(zip(names, rows[i].tolist())), terms_of(terms[i]))
+            return
+        t = rows[:, names.index("time")]
+        sample_cols = [names.index("time")] + [names.index(f) for f in self._sample_fields]
+        sample_bytes = np.ascontiguousarray(rows[:, sample_cols], dtype="<f8")
+        term_bytes = np.empty((len(rows), 1 + terms.shape[1]), dtype="<f8")
+        term_bytes[:, 0] = t
+        term_bytes[:, 1:] = terms
+        ns = [int(round(x * 1e9)) for x in t.tolist()]
+        add, sc = self._writer.add_message, self._sample_channel
+        for i, n in enumerate(ns):
+            add(sc, n, CDR_LE + sample_bytes[i].tobytes(), n)
+            add(cid, n, CDR_LE + term_bytes[i].tobytes(), n)
+        self._last_time = float(t[-1])
+
     def warning(self, t: float, text: str) -> None:
         """Record a MuJoCo (or other) warning as an event."""
         if self._writer is not None:

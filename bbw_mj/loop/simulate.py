@@ -285,11 +285,15 @@ def _run_compiled(loop: CompiledLoop, n_samples: int, period: float, sinks, rig:
                 if arr is None:
                     arr = terms[name] = np.full(n_samples, np.nan)
                 arr[k0:k0 + filled] = term_buffer[:filled, j]
-        if sinks:
+        chunked = [s for s in sinks if hasattr(s, "samples")]
+        for sink in chunked:                          # a chunk at once (the MCAP writer)
+            sink.samples(k0, buffer[:filled], term_buffer[:filled], terms_of)
+        others = [s for s in sinks if not hasattr(s, "samples")]
+        if others:
             for i in range(filled):
                 values = dict(zip(CHANNELS, buffer[i].tolist()))
                 step_terms = terms_of(term_buffer[i])
-                for sink in sinks:
+                for sink in others:
                     sink.sample(k0 + i, values, step_terms)
         if outcome == RUN_DONE:
             return k
