@@ -42,8 +42,14 @@ SOURCE_ROOTS = (Path(__file__).resolve().parent, Path(__file__).resolve().parent
 
 
 def sources_stamp() -> str:
-    """SHA-256 over the path and bytes of every .py file of :data:`SOURCE_ROOTS`."""
+    """SHA-256 over the path and bytes of every .py file of :data:`SOURCE_ROOTS` and the
+    MuJoCo version (compiled code holds offsets of its structs)."""
+    from importlib.metadata import PackageNotFoundError, version
     h = hashlib.sha256()
+    try:
+        h.update(("mujoco " + version("mujoco")).encode())
+    except PackageNotFoundError:  # pragma: no cover - mujoco is a dependency
+        pass
     for root in SOURCE_ROOTS:
         for path in sorted(root.rglob("*.py")):
             h.update(str(path.relative_to(root.parent)).encode())

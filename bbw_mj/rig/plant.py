@@ -67,6 +67,7 @@ class HydraulicCylinder:
         self.qpos_adr = int(jnt.qposadr[0])
         self.dof_adr = int(jnt.dofadr[0])
         self.model_address = model._address
+        self.model = model
         self.dt = float(model.opt.timestep)
         self.testbed = testbed
         self._cache_constants(testbed)
@@ -210,7 +211,7 @@ def _native_wanted(plants, data) -> bool:
     if os.environ.get("BBW_MJ_NATIVE", "1") == "0":
         return False
     from bbw_mj.rig import plant_native
-    return plant_native.supports(plants[0])
+    return plant_native.supports(plants[0], data)
 
 
 @contextlib.contextmanager

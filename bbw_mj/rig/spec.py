@@ -19,6 +19,7 @@ import mujoco
 from bbw_mj.params.testbed import Testbed, models_dir
 from bbw_mj.physics.hydraulics import rest_pressures
 from bbw_mj.physics.kinematics import PISTON_INERTIA_CM, LeverKinematics
+from bbw_mj.rig import plant_native
 
 #: The MJCF default class holding the constraint softness of the steel parts.
 STIFF_CLASS = "stiff"
@@ -96,6 +97,12 @@ def configure_cylinder(spec: mujoco.MjSpec, testbed: Testbed) -> None:
     Shared by the pedal rig and the isolated cylinder bench; the end stops' and
     the dry friction's softness come from the joint's MJCF class.
     """
+    # Where the compiled hydraulic callbacks find the plant's constants (the first
+    # numeric) and keep its state (userdata): bbw_mj.rig.plant_native.
+    spec.nuserdata = max(spec.nuserdata, plant_native.USERDATA_SIZE)
+    if not any(n.name == plant_native.NUMERIC_NAME for n in spec.numerics):
+        spec.add_numeric(name=plant_native.NUMERIC_NAME, size=plant_native.NUMERIC_SIZE,
+                         data=[0.0] * plant_native.NUMERIC_SIZE)
     c, fr = testbed.cylinder, testbed.friction
     slide = spec.joint("piston_slide")
     slide.range = [0.0, c.stroke]
