@@ -39,7 +39,14 @@ from bbw_mj.rig.spec import build_spec
 
 
 class Sink(Protocol):
-    """Receives the run as it happens (e.g. the MCAP writer, a progress bar)."""
+    """Receives the run as it happens (e.g. the MCAP writer, a progress bar).
+
+    ``sample`` gets one sample's channels by name (SI) and the controller's named
+    terms.  A sink may also offer ``samples(start_index, rows, term_rows, terms_of)``:
+    the compiled loop then hands it each chunk at once (rows in
+    :data:`~bbw_mj.loop.channels.CHANNELS` order; ``terms_of(row)`` names a term row),
+    and it must record what ``sample`` would (``bbw_mj.logs.mcap.McapSink`` does).
+    """
 
     def start(self, info: dict) -> None: ...
 
@@ -252,7 +259,8 @@ def simulate(testbed: Testbed, profile, scenario: Scenario, controller, *,
     info["status"] = status
     # Wall-clock profile of the run (not logged: logs hold only simulation results).
     info["wall_s"] = perf_counter() - wall_start
-    info["wall_physics_s"] = wall_physics      #: inside mj_step (MuJoCo + hydraulics)
+    #: inside mj_step (MuJoCo + hydraulics); the compiled loop cannot tell it apart: NaN
+    info["wall_physics_s"] = math.nan if info.get("compiled") else wall_physics
     # A run that stopped early (divergence) raised above; here every row is filled.
     ch = {name: rows[:, i].copy() for i, name in enumerate(CHANNELS)} if record else {}
     return SimResult(ch, terms, timing, warnings, plant.cavitation_steps, info,
