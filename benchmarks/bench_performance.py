@@ -67,13 +67,14 @@ def per_step_hydraulics(tb, n):
         return (time.perf_counter() - t0) / (n // 80 * 80) * 1e6
 
 
-def per_step_loop(tb, duration, log: bool, compiled: bool = True):
+def per_step_loop(tb, duration, log: bool, compiled: bool = True, physics_step=None):
     prof = load_feel_profile("conventional")
     with tempfile.TemporaryDirectory() as tmp:
         sinks = [McapSink(Path(tmp) / "b.mcap", units=CHANNELS, attachments={}, metadata={})] if log else []
         t0 = time.perf_counter()
         r = simulate(tb, prof, BUILTIN["fast-apply"], FeedbackLinearizingController(tb, 1e-4),
-                     duration=duration, sinks=sinks, record=not log, compiled=compiled)
+                     duration=duration, sinks=sinks, record=not log, compiled=compiled,
+                     physics_step=physics_step)
         wall = time.perf_counter() - t0
     steps = duration / r.timing.physics_step
     return wall / steps * 1e6, wall, r
@@ -176,6 +177,8 @@ def main():
     ap.add_argument("--repeat", type=int, default=3, help="rounds; the best of each layer counts")
     ap.add_argument("--no-scipy", action="store_true")
     ap.add_argument("--long", action="store_true", help="also the 10 min simulated run")
+    ap.add_argument("--coarse", action="store_true",
+                    help="also the real-time factor of (d) at twice the default physics step")
     args = ap.parse_args()
     tb = load_testbed()
     print(f"machine: {platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}, "
@@ -221,6 +224,12 @@ def main():
         print(f"    {label:<66} {us:7.1f} µs  {us / total * 100:5.1f} %")
     print(f"    real time needs <= {rc.timing.control_period * 1e6:g} µs, 2.5× real time "
           f"<= {rc.timing.control_period * 1e6 / 2.5:g} µs")
+    if args.coarse:
+        step = 2 * rc.timing.physics_step
+        best = min(per_step_loop(tb, args.duration, log=True, physics_step=step)[1]
+                   for _ in range(args.repeat))
+        print(f"  real-time factor of (d) at a {step * 1e6:g} µs step: "
+              f"{args.duration / best:8.3f}")
     if not args.no_scipy:
         scipy_comparison(tb, args.duration)
     if args.long:
