@@ -108,3 +108,32 @@ def test_a_controller_without_compiled_form_runs_in_python(reference_testbed, pr
     assert a.info["compiled"] is False and b.info["compiled"] is True
     for name in CHANNELS:
         assert np.array_equal(a.channels[name], b.channels[name]), name
+
+
+def test_ctrl_c_inside_a_sink_waits_for_the_end_of_its_chunk(reference_testbed, profile):
+    """SIGINT while a sink writes a chunk: the chunk is written whole, then the run stops
+    with KeyboardInterrupt and the sinks are finished as 'interrupted'."""
+    import os
+    import signal
+
+    class Interrupting:
+        def __init__(self):
+            self.rows, self.status = 0, None
+
+        def start(self, info):
+            pass
+
+        def samples(self, start, rows, terms, terms_of):
+            if start == 500:
+                os.kill(os.getpid(), signal.SIGINT)    # arrives inside this call
+            for _ in rows:
+                self.rows += 1
+
+        def finish(self, status, message=""):
+            self.status = status
+
+    sink = Interrupting()
+    spec = RunSpec.for_setting(reference_testbed, profile, BUILTIN["fast-apply"])
+    with pytest.raises(KeyboardInterrupt):
+        spec.simulate(sinks=[sink], record=False)
+    assert sink.rows == 1000 and sink.status == "interrupted"    # two whole chunks

@@ -280,6 +280,19 @@ def test_two_worker_processes_give_the_identical_table(serial_sweep, grid_file, 
     assert (tmp_path / "results.csv").read_bytes() == serial_csv
 
 
+def test_threads_give_the_identical_table(serial_sweep, grid_file, tmp_path):
+    """Two threads of this process, their compiled loops running at once (no GIL):
+    the same table as the serial sweep, and the compiled callbacks restored after."""
+    import mujoco
+    _, serial_csv = serial_sweep
+    before = (mujoco.get_mjcb_act_dyn(), mujoco.get_mjcb_act_bias())
+    with make_executor(threads=2) as ex:
+        assert ex.workers == 2 and "thread" in ex.description
+        run_sweep(load_sweep(grid_file), tmp_path, ex)
+    assert (tmp_path / "results.csv").read_bytes() == serial_csv
+    assert (mujoco.get_mjcb_act_dyn(), mujoco.get_mjcb_act_bias()) == before
+
+
 def test_dask_local_cluster_gives_the_identical_table(serial_sweep, grid_file, tmp_path):
     pytest.importorskip("distributed")
     _, serial_csv = serial_sweep

@@ -25,11 +25,14 @@ def _add_executor_args(p: argparse.ArgumentParser) -> None:
                         "(needs the 'dask' extra)")
     x.add_argument("--dask-local", type=int, default=None, metavar="N",
                    help="start a Dask LocalCluster of N worker processes on 127.0.0.1")
+    x.add_argument("--threads", type=int, default=None, metavar="N",
+                   help="N threads of this process (the compiled loop runs without the GIL)")
 
 
 def _executor(args):
     from bbw_mj.studies.executors import make_executor
-    return make_executor(args.workers, scheduler=args.scheduler, dask_local=args.dask_local)
+    return make_executor(args.workers, scheduler=args.scheduler, dask_local=args.dask_local,
+                         threads=args.threads)
 
 
 def _add_overrides(p: argparse.ArgumentParser) -> None:

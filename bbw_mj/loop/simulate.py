@@ -14,7 +14,10 @@ one :class:`~bbw_mj.rig.accessor.Rig`.
 
 from __future__ import annotations
 
+import contextlib
 import math
+import signal
+import threading
 from dataclasses import dataclass, field
 from time import perf_counter
 from typing import Protocol, Sequence
@@ -267,6 +270,28 @@ def simulate(testbed: Testbed, profile, scenario: Scenario, controller, *,
                      metrics_sink.metrics(warnings, plant.cavitation_steps), profile)
 
 
+@contextlib.contextmanager
+def _interrupts_deferred():
+    """Hold a Ctrl-C (SIGINT) that arrives inside the block until its end, then raise
+    KeyboardInterrupt: the compiled loop spends most of its Python time inside the
+    sinks, and the MCAP writer must not be interrupted between two records.  Only the
+    main thread receives signals; elsewhere the block runs as it is."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    caught = []
+    previous = signal.signal(signal.SIGINT, lambda signum, frame: caught.append(signum))
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    if caught:                           # now what would have happened
+        if callable(previous):
+            previous(signal.SIGINT, None)
+        elif previous != signal.SIG_IGN:
+            raise KeyboardInterrupt
+
+
 #: Samples per call of the compiled loop (0.05 s at 10 kHz: the sinks see them a chunk late).
 CHUNK_SAMPLES = 500
 
@@ -293,16 +318,17 @@ def _run_compiled(loop: CompiledLoop, n_samples: int, period: float, sinks, rig:
                 if arr is None:
                     arr = terms[name] = np.full(n_samples, np.nan)
                 arr[k0:k0 + filled] = term_buffer[:filled, j]
-        chunked = [s for s in sinks if hasattr(s, "samples")]
-        for sink in chunked:                          # a chunk at once (the MCAP writer)
-            sink.samples(k0, buffer[:filled], term_buffer[:filled], terms_of)
-        others = [s for s in sinks if not hasattr(s, "samples")]
-        if others:
-            for i in range(filled):
-                values = dict(zip(CHANNELS, buffer[i].tolist()))
-                step_terms = terms_of(term_buffer[i])
-                for sink in others:
-                    sink.sample(k0 + i, values, step_terms)
+        with _interrupts_deferred():     # a sink is never left inside a half-written chunk
+            chunked = [s for s in sinks if hasattr(s, "samples")]
+            for sink in chunked:                          # a chunk at once (the MCAP writer)
+                sink.samples(k0, buffer[:filled], term_buffer[:filled], terms_of)
+            others = [s for s in sinks if not hasattr(s, "samples")]
+            if others:
+                for i in range(filled):
+                    values = dict(zip(CHANNELS, buffer[i].tolist()))
+                    step_terms = terms_of(term_buffer[i])
+                    for sink in others:
+                        sink.sample(k0 + i, values, step_terms)
         if outcome == RUN_DONE:
             return k
         t = k * period

@@ -24,6 +24,7 @@ import contextlib
 import functools
 import math
 import os
+import threading
 from typing import Iterator
 
 import mujoco
@@ -205,6 +206,11 @@ def _dispatch_bias(m, d, i):
     return prev(m, d, i) if prev is not None else 0.0
 
 
+#: Users of the compiled callbacks and the callbacks they replaced (guarded by the lock).
+_NATIVE_LOCK = threading.Lock()
+_NATIVE: list = [0, None]
+
+
 def _native_wanted(plants, data) -> bool:
     if data is None or len(plants) != 1 or _PLANTS or _SAVED:
         return False
@@ -220,7 +226,8 @@ def hydraulics_installed(*plants: HydraulicCylinder, data=None) -> Iterator[None
 
     With one plant and its ``data`` given, and numba importable, the compiled
     callbacks of :mod:`bbw_mj.rig.plant_native` run (the same step function,
-    bit-identical results, ~3× faster; ``BBW_MJ_NATIVE=0`` disables them).  Otherwise nested
+    bit-identical results, ~3× faster; ``BBW_MJ_NATIVE=0`` disables them); several
+    threads may each run their own such plant at once.  Otherwise nested
     and concurrent uses (several models in one process) share one pair of
     dispatching Python callbacks; a model without a registered plant falls
     through to whatever callbacks were installed before.
@@ -228,21 +235,30 @@ def hydraulics_installed(*plants: HydraulicCylinder, data=None) -> Iterator[None
     if _native_wanted(plants, data):
         from bbw_mj.rig import plant_native
         plant = plants[0]
-        saved = (mujoco.get_mjcb_act_dyn(), mujoco.get_mjcb_act_bias())
         plant._native_state = plant_native.bind(plant, data)
-        dyn, bias = plant_native.callbacks()
-        mujoco.set_mjcb_act_dyn(dyn)
-        mujoco.set_mjcb_act_bias(bias)
+        # The compiled callbacks serve any number of (model, data) pairs at once (threads):
+        # the first user installs them, the last one restores what was there before.
+        with _NATIVE_LOCK:
+            if _NATIVE[0] == 0:
+                _NATIVE[1] = (mujoco.get_mjcb_act_dyn(), mujoco.get_mjcb_act_bias())
+                dyn, bias = plant_native.callbacks()
+                mujoco.set_mjcb_act_dyn(dyn)
+                mujoco.set_mjcb_act_bias(bias)
+            _NATIVE[0] += 1
         try:
             yield
         finally:
-            mujoco.set_mjcb_act_dyn(saved[0])
-            mujoco.set_mjcb_act_bias(saved[1])
+            with _NATIVE_LOCK:
+                _NATIVE[0] -= 1
+                if _NATIVE[0] == 0:
+                    mujoco.set_mjcb_act_dyn(_NATIVE[1][0])
+                    mujoco.set_mjcb_act_bias(_NATIVE[1][1])
+                    _NATIVE[1] = None
             st = plant._native_state
             plant._force, plant._q1, plant._q2, plant._q_leak, plant._valve_opening = st[:5]
             plant._cavitation_steps = int(st[5])
             plant._native_state = None
-            plant_native.unbind()
+            plant_native.unbind(plant)
         return
     added = []
     for plant in plants:

@@ -75,8 +75,8 @@ def supports(plant, data=None) -> bool:
 # callbacks hold no address: they are cached on disk like every compiled block and
 # can serve several (model, data) pairs at once.
 NUMERIC_NAME = "bbw_mj_hydraulics"
-K_ACTUATOR, K_ACT, K_QPOS, K_DOF, K_SPOOL = range(N_CONSTANTS, N_CONSTANTS + 5)
-NUMERIC_SIZE = N_CONSTANTS + 5
+K_ACTUATOR, K_ACT, K_QPOS, K_DOF, K_SPOOL, K_BOUND = range(N_CONSTANTS, N_CONSTANTS + 6)
+NUMERIC_SIZE = N_CONSTANTS + 6
 USERDATA_SIZE = len(STATE_FIELDS)
 _DATA_FIELDS = ("act", "act_dot", "qpos", "qvel", "ctrl", "qacc", "userdata")
 
@@ -138,10 +138,20 @@ if numba is not None:
         head = numba.carray(_as_pointer(d + np.uint64(offset)), (1,), np.uint64)
         return numba.carray(_as_pointer(head[0]), (n,), np.float64)
 
+    @jit
+    def _constants(m):
+        """The model's numeric NUMERIC_NAME, or an empty array where it holds no bound
+        plant (a model being compiled, a model without it)."""
+        head = numba.carray(_as_pointer(_address_of(m) + np.uint64(O_NUMERIC)), (1,), np.uint64)
+        if head[0] == 0:
+            return np.empty(0)
+        k = numba.carray(_as_pointer(head[0]), (NUMERIC_SIZE,), np.float64)
+        return k if k[K_BOUND] == 1.0 else np.empty(0)
+
     @numba.cfunc(_SIG, cache=True)
     def _act_dyn(m, d, i):
-        k = _field(_address_of(m), O_NUMERIC, NUMERIC_SIZE)
-        if i != int(k[K_ACTUATOR]):
+        k = _constants(m)
+        if k.shape[0] == 0 or i != int(k[K_ACTUATOR]):
             return 0.0
         base = _address_of(d)
         u = _field(base, O_USERDATA, USERDATA_SIZE)
@@ -178,8 +188,8 @@ if numba is not None:
 
     @numba.cfunc(_SIG, cache=True)
     def _act_bias(m, d, i):
-        k = _field(_address_of(m), O_NUMERIC, NUMERIC_SIZE)
-        if i != int(k[K_ACTUATOR]):
+        k = _constants(m)
+        if k.shape[0] == 0 or i != int(k[K_ACTUATOR]):
             return 0.0
         return _field(_address_of(d), O_USERDATA, USERDATA_SIZE)[0]
 
@@ -193,6 +203,7 @@ def bind(plant, data) -> np.ndarray:
     k[K_ACTUATOR] = plant.actuator_id
     k[K_ACT], k[K_QPOS], k[K_DOF] = plant.act_adr, plant.qpos_adr, plant.dof_adr
     k[K_SPOOL] = 1.0 if plant.act_num == 4 else 0.0
+    k[K_BOUND] = 1.0
     state = data.userdata[:USERDATA_SIZE]
     state[:] = 0.0
     return state
@@ -203,5 +214,6 @@ def callbacks():
     return _act_dyn.ctypes, _act_bias.ctypes
 
 
-def unbind() -> None:
-    """Nothing to release: the callbacks keep no binding of their own."""
+def unbind(plant) -> None:
+    """Mark ``plant``'s model as served by no plant (the callbacks then leave it alone)."""
+    plant.model.numeric_data[K_BOUND] = 0.0

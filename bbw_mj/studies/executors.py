@@ -9,6 +9,9 @@ pool, a Dask cluster and the in-process executor share one code path:
   inherited from the caller, safe with threads), one BLAS thread each;
 * ``workers=0``: run each task at once in the calling process (debugging,
   profiling; no pickling);
+* ``threads=N``: N threads of the calling process: a case's compiled sample loop
+  and MuJoCo's step release the GIL, its Python set-up does not (no start-up, no
+  pickling; results identical to the other executors);
 * ``scheduler=ADDRESS``: an existing Dask distributed cluster, through
   ``Client.get_executor()`` (the workers need bbw-mj installed and, for logs, the
   output folder on a shared file system);
@@ -24,7 +27,7 @@ from __future__ import annotations
 
 import multiprocessing
 import os
-from concurrent.futures import Executor, Future, ProcessPoolExecutor
+from concurrent.futures import Executor, Future, ProcessPoolExecutor, ThreadPoolExecutor
 
 from bbw_mj.errors import BbwError
 
@@ -71,6 +74,15 @@ class _LocalPool(ProcessPoolExecutor):
         self.description = f"{workers} local process{'es' if workers != 1 else ''}"
 
 
+class _ThreadPool(ThreadPoolExecutor):
+    """A thread pool of this process that knows its size."""
+
+    def __init__(self, threads: int):
+        super().__init__(max_workers=threads, thread_name_prefix="bbw-mj-case")
+        self.workers = threads
+        self.description = f"{threads} thread{'s' if threads != 1 else ''} of this process"
+
+
 class DaskExecutor(Executor):
     """``Client.get_executor()`` of a Dask client; shutdown closes what it opened."""
 
@@ -107,15 +119,21 @@ def _import_distributed():
 
 
 def make_executor(workers: int | None = None, *, scheduler: str | None = None,
-                  dask_local: int | None = None, connect_timeout_s: float = 10.0) -> Executor:
+                  dask_local: int | None = None, threads: int | None = None,
+                  connect_timeout_s: float = 10.0) -> Executor:
     """A :class:`concurrent.futures.Executor` for running cases (see the module doc).
 
-    At most one of ``scheduler`` and ``dask_local`` may be given; with neither,
-    ``workers`` local processes (None: ``os.cpu_count()``; 0: in this process).
+    At most one of ``scheduler``, ``dask_local`` and ``threads`` may be given; with
+    none, ``workers`` local processes (None: ``os.cpu_count()``; 0: in this process).
     The result has attributes ``workers`` (parallel slots) and ``description``.
     """
-    if scheduler is not None and dask_local is not None:
-        raise ExecutorError("give either a Dask scheduler address or --dask-local, not both")
+    if sum(x is not None for x in (scheduler, dask_local, threads)) > 1:
+        raise ExecutorError("give at most one of a Dask scheduler address, --dask-local "
+                            "and --threads")
+    if threads is not None:
+        if threads < 1:
+            raise ExecutorError(f"--threads needs at least 1 thread, got {threads}")
+        return _ThreadPool(threads)
     if scheduler is not None:
         distributed = _import_distributed()
         try:
