@@ -3,7 +3,8 @@
 Run: ``python benchmarks/bench_sweep.py [--cases 8] [--duration 0.2] [--repeat 2]``.
 
 * closed loop: ``--cases`` cases of fast-apply (``--duration`` s each, the model's
-  default physics step) on a local pool of 1 and of 2 worker processes; the pools
+  default physics step) on a local pool of 1 and of 2 worker processes, and on 2
+  threads of this process (``make_executor(threads=2)``); the pools
   are started and warmed (imports and the compiled callbacks done) before the clock starts, so the figure is
   the steady rate a long sweep sees.  The speed-up should approach 2 on 2 idle
   cores.
@@ -52,6 +53,8 @@ def warm_up(ex, workers: int) -> None:
     client = getattr(ex, "client", None)
     if client is not None:
         client.run(_warm)
+    elif "thread" in ex.description:     # one process: warm it once
+        ex.submit(_warm, 0.0).result()
     else:
         pids = {f.result() for f in [ex.submit(_warm, 1.0) for _ in range(workers)]}
         assert len(pids) == workers, pids
@@ -143,6 +146,9 @@ def main():
                           # busy fraction of the worker slots: 1 = no executor idle time
                           "slot_utilization_1": args.cases * w1 / t1,
                           "slot_utilization_2": args.cases * w2 / (2 * t2)}
+    tt, _, wt = timed(closed, lambda: make_executor(threads=2), 2, args.repeat)
+    res["closed_loop"].update({"wall_2_threads_s": tt, "cases_per_min_2_threads": 60 * args.cases / tt,
+                               "in_worker_per_case_2_threads_s": wt})
     c2, _, _ = timed(cheap, lambda: make_executor(2), 2, args.repeat)
     res["quasi_static_local_2"] = {"wall_s": c2, "per_case_ms": 1e3 * c2 / args.cheap_cases}
     if not args.no_dask:
