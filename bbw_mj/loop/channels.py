@@ -52,6 +52,9 @@ CHANNELS = {
 #: The channel names in table order.
 CHANNEL_NAMES = tuple(CHANNELS)
 
+#: Column of each channel in a row of samples (compiled code writes rows by these).
+COLUMN = {name: i for i, name in enumerate(CHANNELS)}
+
 #: ``row_of(sample)``: the sample's values as a tuple in table order (by name).
 row_of = operator.itemgetter(*CHANNELS)
 

@@ -23,6 +23,7 @@ import numpy as np
 
 from bbw_mj.feel.reference import reference_step
 from bbw_mj.jit import jit
+from bbw_mj.loop.channels import COLUMN
 from bbw_mj.loop.metrics import metrics_feel_sample, metrics_sample
 from bbw_mj.params.scenarios import scenario_force
 from bbw_mj.rig.accessor import STATE_OK, gap_between, push_pad, seal_friction_force, state_code
@@ -31,6 +32,52 @@ from bbw_mj.rig.sensors import sensor_sample
 from controllers.feedback_linearization import fl_reset, fl_update
 from controllers.open_loop import open_loop_reset, open_loop_update
 from controllers.pid import pid_reset, pid_update
+
+#: Columns of the rows by channel name (numba freezes them); every channel is written.
+C_TIME = COLUMN["time"]
+C_DRIVER_FORCE = COLUMN["driver_force"]
+C_PAD_FORCE = COLUMN["pad_force"]
+C_PAD_FORCE_MEASURED = COLUMN["pad_force_measured"]
+C_PEDAL_ANGLE = COLUMN["pedal_angle"]
+C_PEDAL_ANGLE_MEASURED = COLUMN["pedal_angle_measured"]
+C_PEDAL_TRAVEL = COLUMN["pedal_travel"]
+C_TRAVEL_FEEL = COLUMN["travel_feel"]
+C_TRAVEL_FEEL_VELOCITY = COLUMN["travel_feel_velocity"]
+C_TRAVEL_REF = COLUMN["travel_ref"]
+C_TRAVEL_REF_VELOCITY = COLUMN["travel_ref_velocity"]
+C_TRAVEL_REF_ACCELERATION = COLUMN["travel_ref_acceleration"]
+C_TRAVEL_REF_JERK = COLUMN["travel_ref_jerk"]
+C_PISTON_POSITION_REF = COLUMN["piston_position_ref"]
+C_PISTON_VELOCITY_REF = COLUMN["piston_velocity_ref"]
+C_PISTON_ACCELERATION_REF = COLUMN["piston_acceleration_ref"]
+C_PISTON_JERK_REF = COLUMN["piston_jerk_ref"]
+C_PISTON_POSITION = COLUMN["piston_position"]
+C_PISTON_VELOCITY = COLUMN["piston_velocity"]
+C_TRACKING_ERROR = COLUMN["tracking_error"]
+C_P1 = COLUMN["p1"]
+C_P2 = COLUMN["p2"]
+C_P1_MEASURED = COLUMN["p1_measured"]
+C_P2_MEASURED = COLUMN["p2_measured"]
+C_VALVE_COMMAND = COLUMN["valve_command"]
+C_VALVE_COMMAND_UNSATURATED = COLUMN["valve_command_unsaturated"]
+C_VALVE_OPENING = COLUMN["valve_opening"]
+C_FLOW_1 = COLUMN["flow_1"]
+C_FLOW_2 = COLUMN["flow_2"]
+C_PISTON_FORCE = COLUMN["piston_force"]
+C_SEAL_FRICTION = COLUMN["seal_friction"]
+C_LOOP_GAP = COLUMN["loop_gap"]
+C_FEEL_PHASE = COLUMN["feel_phase"]
+_WRITTEN = (
+    C_TIME, C_DRIVER_FORCE, C_PAD_FORCE, C_PAD_FORCE_MEASURED, C_PEDAL_ANGLE,
+    C_PEDAL_ANGLE_MEASURED, C_PEDAL_TRAVEL, C_TRAVEL_FEEL, C_TRAVEL_FEEL_VELOCITY,
+    C_TRAVEL_REF, C_TRAVEL_REF_VELOCITY, C_TRAVEL_REF_ACCELERATION, C_TRAVEL_REF_JERK,
+    C_PISTON_POSITION_REF, C_PISTON_VELOCITY_REF, C_PISTON_ACCELERATION_REF,
+    C_PISTON_JERK_REF, C_PISTON_POSITION, C_PISTON_VELOCITY, C_TRACKING_ERROR, C_P1, C_P2,
+    C_P1_MEASURED, C_P2_MEASURED, C_VALVE_COMMAND, C_VALVE_COMMAND_UNSATURATED,
+    C_VALVE_OPENING, C_FLOW_1, C_FLOW_2, C_PISTON_FORCE, C_SEAL_FRICTION, C_LOOP_GAP,
+    C_FEEL_PHASE)
+if sorted(_WRITTEN) != list(range(len(COLUMN))):
+    raise ImportError("the compiled loop does not write every channel of CHANNELS once")
 
 #: Controller kinds of the compiled loop.
 FEEDBACK_LINEARIZATION, PID, OPEN_LOOP = 0, 1, 2
@@ -94,7 +141,7 @@ def run_samples(k0, k1, n_samples, ints, floats, addresses, warnings, efc,
         else:
             mt, mphi, mp1, mp2, mF = t, phi, p1, p2, gauge
         if not math.isfinite(mF):
-            rows[k - k0, 3] = mF
+            rows[k - k0, C_PAD_FORCE_MEASURED] = mF
             return BAD_FORCE, k, 0
         s, sdot, x0, x1, x2, x3, r0, r1, r2d, r3, phase = reference_step(
             feel_params, feel_state, svf_params, svf_state, kin_params, T, floats[F_INV_R2], mF)
@@ -115,7 +162,7 @@ def run_samples(k0, k1, n_samples, ints, floats, addresses, warnings, efc,
             valve, U = open_loop_update(ctrl_params, ctrl_state, ctrl_out, 0.0, 0.0, 0.0, 0.0,
                                         0.0, 0.0, 0.0, 0.0, 0.0)
         if not math.isfinite(valve):
-            rows[k - k0, 24] = valve
+            rows[k - k0, C_VALVE_COMMAND] = valve
             return BAD_COMMAND, k, 0
         ctrl[ints[I_ACTUATOR]] = valve
         s_k = qpos[sq]
@@ -123,45 +170,47 @@ def run_samples(k0, k1, n_samples, ints, floats, addresses, warnings, efc,
         friction = seal_friction_force(data, efc, qfrc_damper, sd)
         gap = gap_between(site_xpos, ints[I_EYE_SITE], ints[I_END_SITE])
         row = rows[k - k0]
-        row[0] = t
-        row[1] = scenario_force(scenario, t)
-        row[2] = gauge
-        row[3] = mF
-        row[4] = phi
-        row[5] = mphi
-        row[6] = r2 * phi
-        row[7] = s
-        row[8] = sdot
-        row[9] = x0
-        row[10] = x1
-        row[11] = x2
-        row[12] = x3
-        row[13] = r0
-        row[14] = r1
-        row[15] = r2d
-        row[16] = r3
-        row[17] = s_k
-        row[18] = v_k
-        row[19] = r0 - s_k
-        row[20] = p1
-        row[21] = p2
-        row[22] = mp1
-        row[23] = mp2
-        row[24] = valve
-        row[25] = U
-        row[26] = plant_state[PLANT_OPENING] if k else 0.0
-        row[27] = plant_state[PLANT_Q1]
-        row[28] = plant_state[PLANT_Q2]
-        row[29] = p1 * A1 - p2 * A2
-        row[30] = friction
-        row[31] = gap
-        row[32] = float(phase)
+        row[C_TIME] = t
+        row[C_DRIVER_FORCE] = scenario_force(scenario, t)
+        row[C_PAD_FORCE] = gauge
+        row[C_PAD_FORCE_MEASURED] = mF
+        row[C_PEDAL_ANGLE] = phi
+        row[C_PEDAL_ANGLE_MEASURED] = mphi
+        row[C_PEDAL_TRAVEL] = r2 * phi
+        row[C_TRAVEL_FEEL] = s
+        row[C_TRAVEL_FEEL_VELOCITY] = sdot
+        row[C_TRAVEL_REF] = x0
+        row[C_TRAVEL_REF_VELOCITY] = x1
+        row[C_TRAVEL_REF_ACCELERATION] = x2
+        row[C_TRAVEL_REF_JERK] = x3
+        row[C_PISTON_POSITION_REF] = r0
+        row[C_PISTON_VELOCITY_REF] = r1
+        row[C_PISTON_ACCELERATION_REF] = r2d
+        row[C_PISTON_JERK_REF] = r3
+        row[C_PISTON_POSITION] = s_k
+        row[C_PISTON_VELOCITY] = v_k
+        row[C_TRACKING_ERROR] = r0 - s_k
+        row[C_P1] = p1
+        row[C_P2] = p2
+        row[C_P1_MEASURED] = mp1
+        row[C_P2_MEASURED] = mp2
+        row[C_VALVE_COMMAND] = valve
+        row[C_VALVE_COMMAND_UNSATURATED] = U
+        row[C_VALVE_OPENING] = plant_state[PLANT_OPENING] if k else 0.0
+        row[C_FLOW_1] = plant_state[PLANT_Q1]
+        row[C_FLOW_2] = plant_state[PLANT_Q2]
+        row[C_PISTON_FORCE] = p1 * A1 - p2 * A2
+        row[C_SEAL_FRICTION] = friction
+        row[C_LOOP_GAP] = gap
+        row[C_FEEL_PHASE] = float(phase)
         if ints[I_RECORD_TERMS] != 0:
             terms[k - k0, :] = ctrl_out
-        metrics_sample(metrics_state, t, row[19], row[6], s, valve, U, p1, p2, row[29], row[27],
-                       row[28], v_k, s_k, gauge, gap)
+        metrics_sample(metrics_state, t, row[C_TRACKING_ERROR], row[C_PEDAL_TRAVEL], s, valve, U,
+                       p1, p2, row[C_PISTON_FORCE], row[C_FLOW_1], row[C_FLOW_2], v_k, s_k, gauge,
+                       gap)
         if ints[I_FEEL_RESIDUAL] != 0:
-            metrics_feel_sample(metrics_params, metrics_feel, metrics_state, t, row[6], mF)
+            metrics_feel_sample(metrics_params, metrics_feel, metrics_state, t,
+                                row[C_PEDAL_TRAVEL], mF)
         if k == n_samples - 1:
             return RUN_DONE, k, 0
         # The driver's force at the period's midpoint, perpendicular to the lever;

@@ -27,7 +27,7 @@ import numpy as np
 
 from bbw_mj.errors import ParameterError, SimulationDiverged
 from bbw_mj.feel.reference import ReferenceGenerator
-from bbw_mj.loop.channels import CHANNELS, FEEL_PHASE, check_sample, row_of
+from bbw_mj.loop.channels import CHANNELS, COLUMN, FEEL_PHASE, check_sample, row_of
 from bbw_mj.loop.compiled import (BAD_COMMAND, BAD_FORCE, DIVERGED, RUN_DONE, CompiledLoop)
 from bbw_mj.loop.metrics import MetricsSink
 from bbw_mj.loop.timing import LoopTiming
@@ -306,6 +306,8 @@ def _run_compiled(loop: CompiledLoop, n_samples: int, period: float, sinks, rig:
     term_buffer = np.empty((n_chunk, loop.n_terms))
     names = loop.controller.term_names
     terms_of = loop.controller.terms_of
+    chunked = [s for s in sinks if hasattr(s, "samples")]     # a chunk at once (MCAP writer)
+    others = [s for s in sinks if not hasattr(s, "samples")]
     k0 = 0
     while True:
         k1 = min(k0 + n_chunk, n_samples)
@@ -319,10 +321,8 @@ def _run_compiled(loop: CompiledLoop, n_samples: int, period: float, sinks, rig:
                     arr = terms[name] = np.full(n_samples, np.nan)
                 arr[k0:k0 + filled] = term_buffer[:filled, j]
         with _interrupts_deferred():     # a sink is never left inside a half-written chunk
-            chunked = [s for s in sinks if hasattr(s, "samples")]
-            for sink in chunked:                          # a chunk at once (the MCAP writer)
+            for sink in chunked:
                 sink.samples(k0, buffer[:filled], term_buffer[:filled], terms_of)
-            others = [s for s in sinks if not hasattr(s, "samples")]
             if others:
                 for i in range(filled):
                     values = dict(zip(CHANNELS, buffer[i].tolist()))
@@ -335,11 +335,11 @@ def _run_compiled(loop: CompiledLoop, n_samples: int, period: float, sinks, rig:
         if outcome == DIVERGED:
             raise rig.divergence(t + period, code)
         if outcome == BAD_COMMAND:
-            valve = float(buffer[k - k0, 24])
+            valve = float(buffer[k - k0, COLUMN["valve_command"]])
             raise SimulationDiverged(t, f"non-finite valve command {valve!r} from controller "
                                      f"'{loop.controller.name}'", rig.state())
         if outcome == BAD_FORCE:
             from bbw_mj.feel.solver import check_step_inputs
-            check_step_inputs(float(buffer[k - k0, 3]), period)   # raises as the Python path
+            check_step_inputs(float(buffer[k - k0, COLUMN["pad_force_measured"]]), period)
             raise SimulationDiverged(t, "non-finite measured pad force", rig.state())
         k0 = k
