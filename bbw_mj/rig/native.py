@@ -134,6 +134,21 @@ def pointer_field_offset(struct_address: int, pointer: int, limit: int = 1 << 22
     raise OSError("pointer not found in the MuJoCo struct")
 
 
+def common_pointer_offset(structs, pointers) -> int:
+    """The one offset at which each struct (address) holds its pointer: the first
+    candidate of the first struct that the others confirm (in one model an empty
+    array may start where the next one does, so a single struct can mislead)."""
+    first = pointer_field_offset(structs[0], pointers[0])
+    span = first + (1 << 16)
+    words = (ctypes.c_uint64 * (span // 8)).from_address(structs[0])
+    for offset in range(first, span, 8):
+        if words[offset // 8] == pointers[0] and all(
+                ctypes.c_uint64.from_address(a + offset).value == q
+                for a, q in zip(structs[1:], pointers[1:])):
+            return offset
+    raise OSError("cannot locate a pointer field of a MuJoCo struct")
+
+
 def warning_number_address(data, warning: int) -> int:
     """Address of ``data.warning[warning].number`` (int32) inside the mjData struct.
 

@@ -81,6 +81,14 @@ USERDATA_SIZE = len(STATE_FIELDS)
 _DATA_FIELDS = ("act", "act_dot", "qpos", "qvel", "ctrl", "qacc", "userdata")
 
 
+def reserve(spec) -> None:
+    """Reserve in ``spec`` what the callbacks use: the numeric :data:`NUMERIC_NAME`
+    (the plant's constants) and :data:`USERDATA_SIZE` userdata (its state)."""
+    spec.nuserdata = max(spec.nuserdata, USERDATA_SIZE)
+    if not any(n.name == NUMERIC_NAME for n in spec.numerics):
+        spec.add_numeric(name=NUMERIC_NAME, size=NUMERIC_SIZE, data=[0.0] * NUMERIC_SIZE)
+
+
 def _probe(xml: str):
     """A model of the rig's kind from models/``xml`` with the numeric and userdata the
     callbacks use, and its data (pointer fields are located on such models: an array
@@ -89,49 +97,31 @@ def _probe(xml: str):
 
     from bbw_mj.params.testbed import models_dir
     spec = mujoco.MjSpec.from_file(str(models_dir() / xml))
-    spec.nuserdata = USERDATA_SIZE
-    spec.add_numeric(name=NUMERIC_NAME, size=NUMERIC_SIZE, data=[0.0] * NUMERIC_SIZE)
+    reserve(spec)
     model = spec.compile()
     data = mujoco.MjData(model)
     mujoco.mj_forward(model, data)
     return model, data
 
 
-def _offset(structs, pointers) -> int:
-    """The one offset at which each struct (address) holds its pointer: found in the
-    first, confirmed in the others (two arrays may start at one address in one model)."""
-    import ctypes
-
-    from bbw_mj.rig.native import pointer_field_offset
-    first = pointer_field_offset(structs[0], pointers[0])
-    span = first + (1 << 16)
-    words = (ctypes.c_uint64 * (span // 8)).from_address(structs[0])
-    for offset in range(first, span, 8):
-        if words[offset // 8] == pointers[0] and all(
-                ctypes.c_uint64.from_address(a + offset).value == q
-                for a, q in zip(structs[1:], pointers[1:])):
-            return offset
-    raise OSError("cannot locate a pointer field of a MuJoCo struct")
-
-
 def _struct_offsets() -> tuple[np.ndarray, int]:
     """Offsets in mjData of the pointers to :data:`_DATA_FIELDS`, and in mjModel of the
     pointer to ``numeric_data``."""
     probes = [_probe(xml) for xml in ("testbed.xml", "cylinder_bench.xml")]
-    offsets = np.array([_offset([d._address for _, d in probes],
+    offsets = np.array([common_pointer_offset([d._address for _, d in probes],
                                 [getattr(d, f).ctypes.data for _, d in probes])
                         for f in _DATA_FIELDS], dtype=np.int64)
-    numeric = _offset([m._address for m, _ in probes],
+    numeric = common_pointer_offset([m._address for m, _ in probes],
                       [m.numeric_data.ctypes.data for m, _ in probes])
     return offsets, numeric
 
 
 if numba is not None:
+    from bbw_mj.rig.native import common_pointer_offset
+
     OFFSETS, O_NUMERIC = _struct_offsets()
     O_ACT, O_ACT_DOT, O_QPOS, O_QVEL, O_CTRL, O_QACC, O_USERDATA = (int(o) for o in OFFSETS)
 
-
-if numba is not None:
     @jit
     def _field(d, offset, n):
         """The float64 array of n values whose pointer mjData ``d`` holds at ``offset``."""

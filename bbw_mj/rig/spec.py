@@ -97,12 +97,8 @@ def configure_cylinder(spec: mujoco.MjSpec, testbed: Testbed) -> None:
     Shared by the pedal rig and the isolated cylinder bench; the end stops' and
     the dry friction's softness come from the joint's MJCF class.
     """
-    # Where the compiled hydraulic callbacks find the plant's constants (the first
-    # numeric) and keep its state (userdata): bbw_mj.rig.plant_native.
-    spec.nuserdata = max(spec.nuserdata, plant_native.USERDATA_SIZE)
-    if not any(n.name == plant_native.NUMERIC_NAME for n in spec.numerics):
-        spec.add_numeric(name=plant_native.NUMERIC_NAME, size=plant_native.NUMERIC_SIZE,
-                         data=[0.0] * plant_native.NUMERIC_SIZE)
+    # Where the compiled hydraulic callbacks find the plant's constants and keep its state.
+    plant_native.reserve(spec)
     c, fr = testbed.cylinder, testbed.friction
     slide = spec.joint("piston_slide")
     slide.range = [0.0, c.stroke]
