@@ -10,6 +10,7 @@ the fixed MjData arrays at construction.
 
 from __future__ import annotations
 
+import ctypes
 import math
 from dataclasses import dataclass
 from typing import Callable
@@ -194,7 +195,13 @@ class Rig:
     def efc(self) -> np.ndarray:
         """Where mjData keeps its constraint rows (:func:`bbw_mj.rig.native.efc_offsets`)."""
         if self._efc is None:
-            self._efc = _efc_offsets(self.data)
+            efc, data = _efc_offsets(self.data), self.data
+            held = [ctypes.c_uint64.from_address(data._address + int(efc[i])).value
+                    for i in (EFC_TYPE, EFC_ID, EFC_FORCE)]
+            if held != [data.efc_type.ctypes.data, data.efc_id.ctypes.data,
+                        data.efc_force.ctypes.data]:
+                raise OSError("the efc fields located on another mjData do not hold this one's")
+            self._efc = efc
         return self._efc
 
     def seal_friction(self) -> float:
