@@ -289,6 +289,34 @@ def test_controller_terms_of_any_names_and_changing_sets(tmp_path):
     assert encodings == ["cdr", "cdr", "json"]
 
 
+#: Field types Foxglove's JSON-schema parser maps (one type name per field; every version
+#: requires "type": "object" and reads the fields from "properties").
+FOXGLOVE_JSON_FIELD_TYPES = {"boolean", "string", "number", "integer", "object", "array"}
+
+
+def test_json_controller_terms_have_a_schema_foxglove_reads(tmp_path):
+    """The JSON fallback's schema names every field of its messages in ``properties``
+    with a single type; its finite messages validate against it."""
+    path = tmp_path / "j.mcap"
+    sink = McapSink(path, units=CHANNELS, attachments={}, metadata={})
+    sink.start({"control_period": 1e-4, "duration": 3e-4})
+    for k in range(3):
+        values = {name: float(k) for name in CHANNELS}
+        values["time"] = k * 1e-4
+        sink.sample(k, values, {"Kp": 1.5 * k, "x y": -2.0})
+    sink.finish("ok")
+    with open(path, "rb") as fh:
+        for schema, channel, message in make_reader(fh, validate_crcs=True).iter_messages(
+                topics=["/controller"]):
+            definition = json.loads(schema.data)
+            assert schema.encoding == "jsonschema" and definition["type"] == "object"
+            body = json.loads(message.data)
+            assert set(definition["properties"]) == set(body) == {"time", "Kp", "x y"}
+            assert all(f["type"] in FOXGLOVE_JSON_FIELD_TYPES
+                       for f in definition["properties"].values())
+            jsonschema.Draft202012Validator(definition).validate(body)
+
+
 @pytest.mark.parametrize("schema, data, words", [
     (b"string data", b"\x00\x01\x00\x00" + b"\x03\x00\x00\x00ab\x00", "field type 'string'"),
     (b"float64 time\nfloat64 x", b"\x00\x01\x00\x00" + bytes(8), "does not match its schema"),

@@ -36,6 +36,7 @@ from pathlib import Path
 import numpy as np
 
 from bbw_mj.errors import BbwError
+from bbw_mj.logs.mcap_bulk import add_rows
 
 #: Group → channels of ``bbw_mj.loop.channels.CHANNELS`` it carries: the nested messages of a
 #: ``/sample`` message (and, in the earlier layout, one topic each).
@@ -73,6 +74,15 @@ def _json_template(keys) -> str:
     """``'{"time": %s, "k1": %s, ...}'``: the layout json.dumps gives the same keys."""
     keys = (json.dumps(k).replace("%", "%%") for k in ("time", *keys))
     return "{" + ", ".join(f"{k}: %s" for k in keys) + "}"
+
+
+def controller_json_schema(keys) -> dict:
+    """The JSON schema of the controller's terms where ROS names do not fit: every field a
+    ``number`` in ``properties`` (what Foxglove's JSON-schema parser reads: one type name
+    per field), non-finite values written as null."""
+    return {"title": "bbw_mj.controller", "type": "object",
+            "description": "controller internals, SI units; null where a value is not finite",
+            "properties": {k: {"type": "number"} for k in ("time", *keys)}}
 
 
 def _group_type(topic: str) -> str:
@@ -123,6 +133,14 @@ def schema_fields(text: str) -> list[tuple[str | None, str]]:
             out += [(name, f) for k, f in sections[kind] if k == "float64"]
         else:
             raise LogError(f"schema field type {kind!r} is not one this reader knows")
+    return out
+
+
+def _with_header(header: np.ndarray, rows: np.ndarray) -> np.ndarray:
+    """uint8 rows: ``header`` then the bytes of each row of ``rows``."""
+    out = np.empty((len(rows), len(header) + rows.itemsize * rows.shape[1]), dtype=np.uint8)
+    out[:, :len(header)] = header
+    out[:, len(header):] = rows.view(np.uint8).reshape(len(rows), -1)
     return out
 
 
@@ -180,10 +198,8 @@ class McapSink:
             cid = w.register_channel("/controller", "cdr", sid)
             entry = (cid, struct.Struct(f"<{1 + len(keys)}d"), None)
         else:
-            sid = w.register_schema("bbw_mj.controller", "jsonschema", json.dumps(
-                {"title": "bbw_mj.controller", "type": "object",
-                 "description": "controller internals, SI units; fields depend on the controller",
-                 "additionalProperties": {"type": ["number", "null"]}}).encode())
+            sid = w.register_schema("bbw_mj.controller", "jsonschema",
+                                    json.dumps(controller_json_schema(keys)).encode())
             cid = w.register_channel("/controller", "json", sid)
             entry = (cid, None, _json_template(keys))
         self._ctrl_channels[keys] = entry
@@ -236,11 +252,11 @@ class McapSink:
         term_bytes = np.empty((len(rows), 1 + terms.shape[1]), dtype="<f8")
         term_bytes[:, 0] = t
         term_bytes[:, 1:] = terms
-        ns = [int(round(x * 1e9)) for x in t.tolist()]
-        add, sc = self._writer.add_message, self._sample_channel
-        for i, n in enumerate(ns):
-            add(sc, n, CDR_LE + sample_bytes[i].tobytes(), n)
-            add(cid, n, CDR_LE + term_bytes[i].tobytes(), n)
+        ns = np.rint(t * 1e9).astype(np.int64)       # int(round(t * 1e9)) of each, as sample()
+        header = np.frombuffer(CDR_LE, dtype=np.uint8)
+        add_rows(self._writer, ns, [
+            (self._sample_channel, _with_header(header, sample_bytes)),
+            (cid, _with_header(header, term_bytes))])
         self._last_time = float(t[-1])
 
     def warning(self, t: float, text: str) -> None:
