@@ -25,6 +25,18 @@ RECORD_PREFIX = 1 + 8 + 2 + 4 + 8 + 8
 _MESSAGE_FIELDS = 2 + 4 + 8 + 8   # the record length counts these and the data
 
 
+class PackedMessageIndex(MessageIndex):
+    """A chunk's message index whose entries are written in one pass: the bytes of
+    ``MessageIndex.write`` (which packs each timestamp and offset by a call of its own)."""
+
+    def write(self, stream) -> None:
+        stream.start_record(Opcode.MESSAGE_INDEX)
+        stream.write2(self.channel_id)
+        stream.write4(len(self.records) * 16)
+        stream.write(np.array(self.records, dtype="<u8").reshape(-1).tobytes())
+        stream.finish_record()
+
+
 def _internals(writer):
     """(chunk builder, statistics, chunk size in bytes, finalize check) or None."""
     try:
@@ -109,7 +121,7 @@ def add_rows(writer, log_time_ns: np.ndarray, payloads: list[tuple[int, np.ndarr
             cid = channel_of[c]
             index = builder.message_indices.get(cid)
             if not index:
-                index = builder.message_indices[cid] = MessageIndex(channel_id=cid, records=[])
+                index = builder.message_indices[cid] = PackedMessageIndex(channel_id=cid, records=[])
             index.records.extend(zip([time_list[k // n_channels] for k in ks],
                                      offsets[k0 - pos::n_channels].tolist()))
             stats.channel_message_counts[cid] += len(ks)
