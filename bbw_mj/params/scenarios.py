@@ -177,6 +177,57 @@ BUILTIN = {
 }
 
 
+#: Bounds every scenario kind meets (:func:`check_scenario`).
+MAX_FORCE = 5000.0        #: N, largest |F_p| (beyond any driver)
+MAX_DURATION = 3600.0     #: s
+
+
+def check_scenario(scenario: "Scenario", control_period: float | None = None,
+                   where: str | Path | None = None) -> "Scenario":
+    """``scenario`` if it meets the bounds of every kind, else a ParameterError naming
+    ``where`` (default: the scenario's source file), the field and the allowed range.
+
+    |F_p| <= MAX_FORCE N (a sine: |mean| + |amplitude|), 0 < duration <= MAX_DURATION s
+    and, given the ``control_period`` T s, every frequency of the scenario below the
+    control Nyquist 1/(2T): a sine's frequency, and 1/(2·Δt) of the shortest interval
+    Δt between breakpoints (a raised-cosine ramp over Δt is half a period) or samples.
+    """
+    where = where if where is not None else (scenario.source or None)
+    d = scenario.duration
+    if isinstance(d, bool) or not isinstance(d, (int, float)) or not 0 < d <= MAX_DURATION:
+        raise ParameterError("duration", d, f"0 < duration <= {MAX_DURATION:g} s", None, where)
+    if scenario.kind == "sine":
+        mean, amp, freq, start = scenario.sine
+        if abs(mean) + abs(amp) > MAX_FORCE:
+            raise ParameterError("sine", list(scenario.sine),
+                                 f"|mean| + |amplitude| <= {MAX_FORCE:g} N",
+                                 "peak force beyond any driver", where)
+        if not 0 <= start <= d:
+            raise ParameterError("sine", list(scenario.sine),
+                                 f"start within 0 … duration = {d:g} s", "start out of range", where)
+        field, f_max = "sine", freq
+    else:
+        forces = np.abs(np.asarray(scenario.forces, dtype=float))
+        if forces.size and forces.max() > MAX_FORCE:
+            raise ParameterError("forces", float(forces.max()), f"|F| <= {MAX_FORCE:g} N",
+                                 "beyond any driver", where)
+        gaps = np.diff(np.asarray(scenario.times, dtype=float))
+        field, f_max = "times", (0.5 / gaps.min() if gaps.size else 0.0)
+    nyquist = None if control_period is None else 0.5 / control_period
+    if nyquist is not None and f_max >= nyquist:
+        rate = f"the control rate {1 / control_period:g} Hz"
+        if field == "sine":
+            raise ParameterError("sine[2] (frequency)", f_max,
+                                 f"0 < frequency < {nyquist:g} Hz, half {rate}",
+                                 "at or above the control Nyquist", where)
+        raise ParameterError("times", f"{0.5 / f_max:g} s between two points",
+                             f"intervals > {control_period:g} s, one control period "
+                             f"(frequencies below {nyquist:g} Hz, half {rate})",
+                             f"content up to {f_max:g} Hz, at or above the control Nyquist",
+                             where)
+    return scenario
+
+
 def _check_series(times, forces, where):
     ts = np.asarray(times, dtype=float)
     fs = np.asarray(forces, dtype=float)
@@ -189,9 +240,6 @@ def _check_series(times, forces, where):
     if ts[0] < 0 or np.any(np.diff(ts) <= 0):
         raise ParameterError("times", "not strictly increasing from t >= 0",
                              "strictly increasing times >= 0 s", None, where)
-    if np.any(np.abs(fs) > 5000.0):
-        raise ParameterError("forces", float(np.abs(fs).max()), "|F| <= 5000 N",
-                             "beyond any driver", where)
     return ts, fs
 
 
@@ -221,8 +269,9 @@ def load_scenario_csv(path: str | Path, name: str | None = None) -> Scenario:
             raise ParameterError(f"row {line_no}", row, "numbers in SI units (s, N)",
                                  "not a number", path) from None
     ts, fs = _check_series(times, forces, path)
-    return Scenario(name or path.stem, float(ts[-1]), "trace", tuple(ts), tuple(fs),
-                    description=f"recorded trace, {len(ts)} samples", source=str(path))
+    return check_scenario(Scenario(name or path.stem, float(ts[-1]), "trace", tuple(ts),
+                                   tuple(fs), description=f"recorded trace, {len(ts)} samples",
+                                   source=str(path)), where=path)
 
 
 def scenario_from_table(table: dict, where: str | Path | None = None) -> Scenario:
@@ -238,8 +287,8 @@ def scenario_from_table(table: dict, where: str | Path | None = None) -> Scenari
     name = str(table.get("name", "scenario"))
     duration = table.get("duration")
     if isinstance(duration, bool) or not isinstance(duration, (int, float)) \
-            or not 0 < duration <= 3600 or math.isnan(duration):
-        raise ParameterError("duration", duration, "0 < duration <= 3600 s", None, where)
+            or not 0 < duration <= MAX_DURATION or math.isnan(duration):
+        raise ParameterError("duration", duration, f"0 < duration <= {MAX_DURATION:g} s", None, where)
     if kind == "sine":
         sine = table.get("sine")
         if (not isinstance(sine, list) or len(sine) != 4
@@ -247,17 +296,17 @@ def scenario_from_table(table: dict, where: str | Path | None = None) -> Scenari
                            and math.isfinite(x) for x in sine) or sine[2] <= 0):
             raise ParameterError("sine", sine, "[mean N, amplitude N, frequency Hz > 0, start s]",
                                  None, where)
-        return Scenario(name, float(duration), "sine", sine=tuple(map(float, sine)),
-                        description=str(table.get("description", "")))
+        return check_scenario(Scenario(name, float(duration), "sine", sine=tuple(map(float, sine)),
+                                       description=str(table.get("description", ""))), where=where)
     for key in ("times", "forces"):
         val = table.get(key)
         if not isinstance(val, list) or not all(isinstance(x, (int, float))
                                                 and not isinstance(x, bool) for x in val):
             raise ParameterError(key, val, "an array of numbers", "missing or wrong type", where)
     ts, fs = _check_series(table["times"], table["forces"], where)
-    return Scenario(name, float(duration), kind, tuple(ts), tuple(fs),
-                    description=str(table.get("description", "")),
-                    source=str(table.get("source", "")))
+    return check_scenario(Scenario(name, float(duration), kind, tuple(ts), tuple(fs),
+                                   description=str(table.get("description", "")),
+                                   source=str(table.get("source", ""))), where=where)
 
 
 def load_scenario(name_or_path: str | Path) -> Scenario:
