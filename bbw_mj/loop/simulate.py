@@ -36,6 +36,7 @@ from bbw_mj.params.sensors import SensorConfig
 from bbw_mj.params.testbed import Testbed
 from bbw_mj.physics.kinematics import LeverKinematics
 from bbw_mj.rig.accessor import Rig
+from bbw_mj.rig.mj_warnings import collected_warnings, warning_counts
 from bbw_mj.rig.plant import HydraulicCylinder, hydraulics_installed
 from bbw_mj.rig.sensors import Sensors
 from bbw_mj.rig.spec import build_spec
@@ -151,8 +152,9 @@ def simulate(testbed: Testbed, profile, scenario: Scenario, controller, *,
     flags = int(opt.disableflags)
     flags_without_sensors = flags | int(mujoco.mjtDisableBit.mjDSBL_SENSOR)
     wall_physics, wall_start = 0.0, perf_counter()
+    mj_messages: list[str] = []          # MuJoCo's warnings, never MUJOCO_LOG.TXT
     try:
-        with hydraulics_installed(plant, data=data):
+        with hydraulics_installed(plant, data=data), collected_warnings(mj_messages):
             rig.reset_to_rest(None if init is None else lambda: init(model, data, plant))
             refgen.reset(0.0)
             compiled_loop = None if not compiled else CompiledLoop.of(
@@ -255,10 +257,13 @@ def simulate(testbed: Testbed, profile, scenario: Scenario, controller, *,
         status, message = "error", f"{type(err).__name__}: {err}"
         raise
     finally:
+        for text in mj_messages:         # at the time MuJoCo stopped (the text has its own)
+            for sink in sinks:
+                if hasattr(sink, "warning"):
+                    sink.warning(float(data.time), f"MuJoCo: {text}")
         for sink in sinks:
             sink.finish(status, message)
-    warnings = {mujoco.mjtWarning(i).name: int(w.number)
-                for i, w in enumerate(data.warning) if w.number}
+    warnings = warning_counts(data)
     info["status"] = status
     # Wall-clock profile of the run (not logged: logs hold only simulation results).
     info["wall_s"] = perf_counter() - wall_start
