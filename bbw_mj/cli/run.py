@@ -44,6 +44,9 @@ def register(sub) -> None:
                    help="rerun the case recorded in LOG (bit for bit)")
     p.add_argument("--no-plots", action="store_true", help="skip the review plots")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--strict", action="store_true",
+                   help="refuse (exit 2) a run whose physics step or control rate does not "
+                        "resolve the testbed's hydraulic mode (docs/numerics.md)")
     p.set_defaults(func=cmd_run)
 
 
@@ -101,8 +104,19 @@ def _spec_from_args(args):
 
 
 def cmd_run(args) -> int:
+    import json
+    import sys
+
     from bbw_mj.runs.execute import execute
+    from bbw_mj.runs.validity import check_run, refuse_untrusted
+    from bbw_mj.params.scenarios import BUILTIN
     spec = _spec_from_args(args)
+    problems = check_run(spec, None if args.from_log or args.scenario in BUILTIN else args.scenario)
+    if args.strict:
+        refuse_untrusted(problems)
+    for p in problems:
+        print(f"bbw-mj run: warning: {p.message}; suggested: {p.suggestion}",
+              file=sys.stderr)
     progress = LoopProgress() if show_progress(args) else None
     out = execute(spec, args.out, progress=progress, plots=not args.no_plots,
                   argv=["bbw-mj", *args.argv])
@@ -124,6 +138,8 @@ def cmd_run(args) -> int:
         ("summary", str(out.summary), ""),
     ] + [(f"plot: {k}", str(v), "") for k, v in out.plots.items()]
     print_rows(rows)
+    for w in json.loads(out.summary.read_text())["warnings"][len(problems):]:
+        print(f"bbw-mj run: warning: {w['message']}", file=sys.stderr)
     return 0
 
 

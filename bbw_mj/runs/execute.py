@@ -46,6 +46,7 @@ def execute(spec: RunSpec, out: str | Path, *, progress=None, plots: bool = True
     from bbw_mj.loop.channels import CHANNELS
     from bbw_mj.loop.metrics import compute_metrics
     from bbw_mj.rig.spec import model_xml
+    from bbw_mj.runs.validity import RunGuard
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -59,7 +60,8 @@ def execute(spec: RunSpec, out: str | Path, *, progress=None, plots: bool = True
     log_path = out / log_name
     sink = McapSink(log_path, units=CHANNELS, attachments=attachments,
                     metadata=provenance(spec.sensors.seed, argv))
-    sinks = [sink] + ([progress] if progress is not None else [])
+    guard = RunGuard(spec, sink)         # validity warnings into /events and the summary
+    sinks = [sink, guard] + ([progress] if progress is not None else [])
     status, message, metrics = "ok", "", {}
     result = None
     try:
@@ -73,7 +75,7 @@ def execute(spec: RunSpec, out: str | Path, *, progress=None, plots: bool = True
                    "metrics": metrics, "run": params["run"],
                    "testbed": spec.testbed.name, "feel": spec.feel.name,
                    "scenario": spec.scenario.name,
-                   "warnings": result.warnings if result is not None else {}}
+                   "warnings": guard.warnings(result)}
         (out / "summary.json").write_text(json.dumps(summary, indent=1, default=_json_default))
     written = {}
     if plots and result is not None:
