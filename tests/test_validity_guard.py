@@ -84,6 +84,23 @@ def test_guard_warns_at_the_top_of_the_bulk_modulus_range(stiff_testbed):
     assert resolution_problems(stiff_testbed, dt / 4, 1 / rate)[1] == []
 
 
+def test_suggested_steps_divide_the_control_period():
+    from bbw_mj.physics.resolution import dividing_step
+    assert dividing_step(1e-5, 2.5e-5) == 5e-6          # round values first
+    assert dividing_step(2e-6, 1e-4) == 2e-6
+    dt = dividing_step(1e-5, 1 / 30000)                 # none round: T/n
+    assert dt <= 1e-5 and (1 / 30000) / dt == pytest.approx(4)
+    # a faster control rate alone: the step is changed too when it no longer divides
+    tb = load_testbed().replace(**{"fluid.bulk_modulus": 1.2e10})
+    _, problems = resolution_problems(tb, 4e-6, PERIOD)
+    (p,) = problems
+    assert p.kind == "control_rate" and p.suggestion.split()[0] == "--control-rate"
+    _, rate, option, dt = p.suggestion.split()         # 4 µs does not divide 1/rate
+    assert option == "--physics-step" and float(dt) <= 4e-6
+    n = 1 / float(rate) / float(dt)
+    assert abs(n - round(n)) < 1e-9 and abs(1 / float(rate) / 4e-6 - n) > 0.1
+
+
 def write_testbed(tmp_path, bulk_modulus):
     from bbw_mj.params.testbed import resolve_testbed_path
     text = resolve_testbed_path("reference").read_text()

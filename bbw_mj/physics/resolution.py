@@ -31,7 +31,7 @@ MIN_STEPS_PER_PERIOD = 150
 #: controls a mode within a factor 5 of its Nyquist frequency.
 MIN_SAMPLES_PER_PERIOD = 10
 #: Candidate physics steps, s, largest first (1, 1.25, 2, 2.5, 4, 5 per decade).
-_NICE = sorted((m * 10.0 ** e for e in range(-9, -3) for m in (1, 1.25, 2, 2.5, 4, 5)),
+_NICE = sorted((float(f"{m}e{e}") for e in range(-9, -3) for m in (1, 1.25, 2, 2.5, 4, 5)),
                reverse=True)
 
 
@@ -60,16 +60,20 @@ def hydraulic_mode(testbed: Testbed, samples: int = 201) -> HydraulicMode:
     return HydraulicMode(float(f.min()), float(f[i]), float(phi[i]))
 
 
-def resolving_step(mode: HydraulicMode, control_period: float) -> float:
-    """The largest physics step, s, with at least MIN_STEPS_PER_PERIOD steps per period
-    of ``mode``'s fastest frequency that divides ``control_period`` s: a round value
-    (1, 1.25, 2, 2.5, 4, 5 × 10^k) if one divides it, else control_period/n."""
-    limit = mode.period_min / MIN_STEPS_PER_PERIOD
+def dividing_step(limit: float, control_period: float) -> float:
+    """The largest physics step <= ``limit`` s that divides ``control_period`` s: a round
+    value (1, 1.25, 2, 2.5, 4, 5 × 10^k) if one does, else control_period/n."""
     for dt in _NICE:
         n = control_period / dt
         if dt <= limit * (1 + 1e-12) and abs(n - round(n)) <= 1e-9 * n:
             return dt
-    return control_period / math.ceil(control_period / limit)
+    return control_period / math.ceil(control_period / limit * (1 - 1e-12))
+
+
+def resolving_step(mode: HydraulicMode, control_period: float) -> float:
+    """The largest physics step, s, dividing ``control_period`` s with at least
+    MIN_STEPS_PER_PERIOD steps per period of ``mode``'s fastest frequency."""
+    return dividing_step(mode.period_min / MIN_STEPS_PER_PERIOD, control_period)
 
 
 @dataclass(frozen=True)
@@ -91,19 +95,20 @@ def resolution_problems(testbed: Testbed, physics_step: float,
     problems = []
     where = (f"the hydraulic mode of testbed '{testbed.name}' reaches {mode.f_max:.4g} Hz "
              f"(E = {testbed.fluid.bulk_modulus:.3g} Pa, φ = {mode.phi_at_max:.3g} rad)")
+    samples = mode.period_min / control_period
+    # the control period the suggestions assume: a faster one if the rate falls short
+    period = control_period if samples >= MIN_SAMPLES_PER_PERIOD else next(
+        t for t in _NICE if t <= mode.period_min / MIN_SAMPLES_PER_PERIOD)
     steps = mode.period_min / physics_step
     if steps < MIN_STEPS_PER_PERIOD:
-        dt = resolving_step(mode, control_period)
         problems.append(Problem(
             "physics_step", physics_step,
             f"<= {mode.period_min / MIN_STEPS_PER_PERIOD:.3g} s, {MIN_STEPS_PER_PERIOD} steps "
             f"per period of {mode.f_max:.4g} Hz",
             f"{where}: the physics step {physics_step:g} s takes {steps:.1f} steps per "
             f"period, fewer than {MIN_STEPS_PER_PERIOD} (docs/numerics.md)",
-            f"--physics-step {dt:g}"))
-    samples = mode.period_min / control_period
+            f"--physics-step {resolving_step(mode, period):g}"))
     if samples < MIN_SAMPLES_PER_PERIOD:
-        period = next(t for t in _NICE if t <= mode.period_min / MIN_SAMPLES_PER_PERIOD)
         problems.append(Problem(
             "control_rate", 1.0 / control_period,
             f">= {MIN_SAMPLES_PER_PERIOD * mode.f_max:.4g} Hz, {MIN_SAMPLES_PER_PERIOD} "
@@ -111,5 +116,7 @@ def resolution_problems(testbed: Testbed, physics_step: float,
             f"{where}: the control rate {1 / control_period:g} Hz samples it "
             f"{samples:.1f} times per period, fewer than {MIN_SAMPLES_PER_PERIOD} "
             f"(Nyquist {0.5 / control_period:g} Hz)",
-            f"--control-rate {1 / period:g}"))
+            f"--control-rate {1 / period:g}" + (
+                "" if steps < MIN_STEPS_PER_PERIOD or dividing_step(physics_step, period)
+                == physics_step else f" --physics-step {dividing_step(physics_step, period):g}")))
     return mode, problems
