@@ -21,7 +21,7 @@ from bbw_mj.feel.profile import load_feel_profile
 from bbw_mj.logs.mcap import TOPICS, LogError, McapSink, read_log
 from bbw_mj.loop.channels import CHANNELS
 from bbw_mj.loop.simulate import simulate
-from bbw_mj.params.scenarios import BUILTIN, Scenario
+from bbw_mj.params.scenarios import BUILTIN
 from bbw_mj.runs.execute import execute
 from bbw_mj.runs.spec import RunSpec, spec_from_log
 from controllers.feedback_linearization import FeedbackLinearizingController
@@ -114,9 +114,11 @@ def test_rerun_from_log_is_bit_identical(reference_testbed, tmp_path):
 
 
 def test_divergence_leaves_a_complete_log(reference_testbed, tmp_path):
-    absurd = Scenario("absurd", 0.05, "ramps", (0.0, 0.01, 0.02), (0.0, 0.0, 1e18))
-    spec = RunSpec(testbed=reference_testbed, feel=load_feel_profile("conventional"),
-                   scenario=absurd)
+    # in bounds (a force beyond 5000 N is refused before the run): a 10 bar supply that
+    # cannot hold a panic stop; the rod side climbs past 10·p_S at t ≈ 0.16 s
+    weak = reference_testbed.replace(**{"fluid.p_supply": 1e6})
+    spec = RunSpec(testbed=weak, feel=load_feel_profile("conventional"),
+                   scenario=BUILTIN["panic-stop"], duration=0.2)
     with pytest.raises(SimulationDiverged):
         execute(spec, tmp_path, plots=False)
     log = read_log(tmp_path / "run.mcap")      # non-stream: summary and CRCs are there

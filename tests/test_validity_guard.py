@@ -14,12 +14,22 @@ import numpy as np
 import pytest
 
 from bbw_mj.errors import ParameterError, SimulationDiverged
-from bbw_mj.params.scenarios import BUILTIN, MAX_FORCE, Scenario, check_scenario, load_scenario
+from bbw_mj.params.scenarios import (
+    BUILTIN,
+    MAX_FORCE,
+    Scenario,
+    check_scenario,
+    load_scenario,
+)
 from bbw_mj.params.testbed import Fluid, load_testbed
 from bbw_mj.physics.kinematics import LeverKinematics
 from bbw_mj.physics.linearization import linearize
-from bbw_mj.physics.resolution import (MIN_SAMPLES_PER_PERIOD, MIN_STEPS_PER_PERIOD,
-                                       hydraulic_mode, resolution_problems)
+from bbw_mj.physics.resolution import (
+    MIN_SAMPLES_PER_PERIOD,
+    MIN_STEPS_PER_PERIOD,
+    hydraulic_mode,
+    resolution_problems,
+)
 
 DEFAULT_STEP = 1e-5      # s, models/testbed.xml
 PERIOD = 1e-4            # s, the default 10 kHz control rate

@@ -107,9 +107,9 @@ def cmd_run(args) -> int:
     import json
     import sys
 
+    from bbw_mj.params.scenarios import BUILTIN
     from bbw_mj.runs.execute import execute
     from bbw_mj.runs.validity import check_run, refuse_untrusted
-    from bbw_mj.params.scenarios import BUILTIN
     spec = _spec_from_args(args)
     problems = check_run(spec, None if args.from_log or args.scenario in BUILTIN else args.scenario)
     if args.strict:

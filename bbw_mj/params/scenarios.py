@@ -203,8 +203,8 @@ def check_scenario(scenario: "Scenario", control_period: float | None = None,
                                  f"|mean| + |amplitude| <= {MAX_FORCE:g} N",
                                  "peak force beyond any driver", where)
         if not 0 <= start <= d:
-            raise ParameterError("sine", list(scenario.sine),
-                                 f"start within 0 … duration = {d:g} s", "start out of range", where)
+            raise ParameterError("sine", list(scenario.sine), f"start within 0 … duration = "
+                                 f"{d:g} s", "start out of range", where)
         field, f_max = "sine", freq
     else:
         forces = np.abs(np.asarray(scenario.forces, dtype=float))
@@ -288,7 +288,8 @@ def scenario_from_table(table: dict, where: str | Path | None = None) -> Scenari
     duration = table.get("duration")
     if isinstance(duration, bool) or not isinstance(duration, (int, float)) \
             or not 0 < duration <= MAX_DURATION or math.isnan(duration):
-        raise ParameterError("duration", duration, f"0 < duration <= {MAX_DURATION:g} s", None, where)
+        raise ParameterError("duration", duration, f"0 < duration <= {MAX_DURATION:g} s", None,
+                             where)
     if kind == "sine":
         sine = table.get("sine")
         if (not isinstance(sine, list) or len(sine) != 4
