@@ -37,6 +37,7 @@ from bbw_mj.params.testbed import Testbed
 from bbw_mj.physics.hydraulics import (
     bulk_modulus,
     chamber_volumes,
+    hydraulic_stiffness,
     rest_pressures,
     valve_flow_slopes,
     valve_flows,
@@ -211,7 +212,7 @@ def linearize(testbed: Testbed, phi: float = 0.0, pad_force: float = 0.0) -> Lin
         T = T6
     else:
         A_p = A_m = A
-    K_h = A1 * A1 * c1 + A2 * A2 * c2
+    K_h = float(hydraulic_stiffness(s0, p1, p2, cyl, fl))
     G_p = A1 * c1 * kq_p[0] - A2 * c2 * kq_p[1]
     G_m = A1 * c1 * kq_m[0] - A2 * c2 * kq_m[1]
     op = OperatingPoint(float(phi), float(pad_force), s0, float(p1), float(p2), m, K_h, k_f,
