@@ -3,7 +3,25 @@ plots or one HTML page."""
 
 from __future__ import annotations
 
+import sys
 from pathlib import Path
+
+
+def _read(args):
+    """The log of ``args.log``; a partial run's ``run.mcap.partial`` (a killed or failed
+    run, bbw_mj.runs.execute) is read in stream mode with a one-line note on stderr."""
+    from bbw_mj.logs.mcap import LogError, read_log
+    from bbw_mj.runs.outdir import is_partial_log
+    path = Path(args.log)
+    partial = is_partial_log(path)
+    if not path.exists() and not partial and path.with_name(path.name + ".partial").exists():
+        raise LogError(f"{path}: no such file; {path.name}.partial beside it holds a partial "
+                       "run (killed or failed while writing): give that")
+    log = read_log(path, stream=getattr(args, "stream", False) or partial)
+    if partial:
+        print(f"{path}: partial run (its writer was killed or failed): read up to its last "
+              "complete chunk", file=sys.stderr)
+    return log
 
 
 def register(sub) -> None:
@@ -32,8 +50,8 @@ def register(sub) -> None:
 
 
 def cmd_inspect(args) -> int:
-    from bbw_mj.logs.mcap import read_log
-    log = read_log(args.log, stream=args.stream)
+    from bbw_mj.runs.outdir import read_summary
+    log = _read(args)
     print(f"log: {log.path}  status: {log.status}")
     for group, fields in log.topics.items():      # /sample's groups, /controller
         t = fields["time"]
@@ -47,19 +65,22 @@ def cmd_inspect(args) -> int:
             print(f"  event t={e['time']:.4f} s {e['kind']}: {e['message']}")
     if args.params:
         print(log.params_toml)
-    summary = Path(args.log).with_name("summary.json")
-    if summary.exists():
-        import json
-        m = json.loads(summary.read_text()).get("metrics", {})
-        for k, v in m.items():
-            print(f"  metric {k} = {v:.6g}")
+    summary, problem = read_summary(Path(args.log).parent)
+    if problem:
+        print(f"  summary: {problem}")
+    elif summary is not None:
+        sig = f" ({summary['signal']})" if summary.get("signal") else ""
+        print(f"  summary: status {summary.get('status', '?')}{sig}"
+              + (f": {summary['message']}" if summary.get("message") else ""))
+        for k, v in (summary.get("metrics") or {}).items():
+            print(f"  metric {k} = {v:.6g}" if isinstance(v, (int, float)) else
+                  f"  metric {k} = {v}")
     return 0
 
 
 def cmd_export(args) -> int:
-    from bbw_mj.logs.mcap import read_log
     from bbw_mj.logs.tables import write_export_csv
-    ch = read_log(args.log, stream=args.stream).channels()
+    ch = _read(args).channels()
     rows = write_export_csv(ch, args.csv, source=str(args.log))
     print(f"wrote {args.csv} ({rows} rows)")
     return 0
@@ -69,9 +90,8 @@ def cmd_plot(args) -> int:
     import tomllib
 
     from bbw_mj.feel.profile import feel_profile_from_toml_table
-    from bbw_mj.logs.mcap import read_log
     from bbw_mj.plots.review import review_plots
-    log = read_log(args.log, stream=args.stream)
+    log = _read(args)
     params = tomllib.loads(log.params_toml)
     profile = feel_profile_from_toml_table(params["feel"])
     out = Path(args.out) if args.out else Path(args.log).parent
@@ -84,5 +104,5 @@ def cmd_plot(args) -> int:
 
 def cmd_report(args) -> int:
     from bbw_mj.runs.report import write_report
-    print(f"wrote {write_report(args.log, args.out)}")
+    print(f"wrote {write_report(args.log, args.out, log=_read(args))}")
     return 0

@@ -2,14 +2,22 @@
 
 from __future__ import annotations
 
+import sys
+from pathlib import Path
+
 from bbw_mj.cli.common import (
     add_controller_args,
+    add_out_args,
     add_testbed_arg,
     control_period,
     print_rows,
     show_progress,
 )
 from bbw_mj.progress import ProgressBar
+
+
+#: --out when none is given: replaced by each run (a named --out is never replaced silently).
+DEFAULT_OUT = "runs/latest"
 
 
 def register(sub) -> None:
@@ -21,7 +29,7 @@ def register(sub) -> None:
     p.add_argument("--feel", default="conventional", metavar="NAME_OR_FILE",
                    help="pedal-feel profile: built-in name or TOML file (default: %(default)s)")
     add_controller_args(p)
-    p.add_argument("--out", default="runs/latest", metavar="DIR", help="output folder")
+    add_out_args(p, None, f"output (default: {DEFAULT_OUT}, replaced by each run that names no)")
     p.add_argument("--control-rate", type=float, default=10000.0, metavar="HZ",
                    help="controller rate, Hz (default: %(default)g)")
     p.add_argument("--physics-step", type=float, default=None, metavar="S",
@@ -101,11 +109,32 @@ def _spec_from_args(args):
 
 
 def cmd_run(args) -> int:
+    """Exit code 0 ok, 2 diverged/error, 130/143/129 on SIGINT/SIGTERM/SIGHUP."""
+    from bbw_mj.runs.endings import exit_code, signal_of, signals_as_interrupts
+    overwrite = args.overwrite or args.out is None
+    folder = Path(DEFAULT_OUT if args.out is None else args.out)
+    with signals_as_interrupts():
+        try:
+            return _cmd_run(args, folder, overwrite)
+        except KeyboardInterrupt as err:
+            import signal
+            signum = signal_of(err)
+            summary = folder / "summary.json"
+            where = f"; {summary} records it" if str(args.out).strip() and summary.is_file() \
+                else ""
+            print(f"bbw-mj run: interrupted by {signal.Signals(signum).name}{where}",
+                  file=sys.stderr)
+            return exit_code("interrupted", signum)
+
+
+def _cmd_run(args, folder, overwrite) -> int:
     from bbw_mj.runs.execute import execute
+    from bbw_mj.runs.outdir import check_out_arg
+    check_out_arg(DEFAULT_OUT if args.out is None else args.out)
     spec = _spec_from_args(args)
     progress = LoopProgress() if show_progress(args) else None
-    out = execute(spec, args.out, progress=progress, plots=not args.no_plots,
-                  argv=["bbw-mj", *args.argv])
+    out = execute(spec, folder, progress=progress, plots=not args.no_plots,
+                  argv=["bbw-mj", *args.argv], overwrite=overwrite)
     m = out.metrics
     rows = [
         ("scenario / controller", f"{spec.scenario.name} / {spec.controller}", ""),

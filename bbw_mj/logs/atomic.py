@@ -7,13 +7,27 @@ from pathlib import Path
 
 
 def write_atomic(path: Path, text: str) -> None:
-    """Write, fsync, rename, fsync the folder: a reader sees the old file or the new one."""
+    """Write, fsync, rename, fsync the folder: a reader sees the old file or the new one.
+
+    On an OS error (disk full, permission, …) the temporary file is removed (no
+    empty or partial file is left) and the error is raised naming ``path``.
+    """
+    path = Path(path)
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    with open(tmp, "w", encoding="utf-8") as fh:
-        fh.write(text)
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
+    try:
+        with open(tmp, "w", encoding="utf-8") as fh:
+            fh.write(text)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException as err:     # an interrupt too: no temporary file stays
+        try:
+            tmp.unlink(missing_ok=True)
+        except OSError:
+            pass
+        if isinstance(err, OSError) and (err.filename is None or str(err.filename) == str(tmp)):
+            err.filename = str(path)
+        raise
     fd = os.open(path.parent, os.O_RDONLY)
     try:
         os.fsync(fd)

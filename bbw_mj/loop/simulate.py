@@ -248,8 +248,11 @@ def simulate(testbed: Testbed, profile, scenario: Scenario, controller, *,
     except SimulationDiverged as err:
         status, message = "diverged", str(err)
         raise
-    except KeyboardInterrupt:
-        status, message = "interrupted", f"interrupted at t = {k * control_period:.6f} s"
+    except KeyboardInterrupt as err:     # Ctrl-C, or a handler's subclass carrying .signum
+        by = signal.Signals(getattr(err, "signum", signal.SIGINT)).name
+        # (the compiled loop's sample index is not known here: the event's time says it)
+        where = "" if info.get("compiled") else f" at t = {k * control_period:.6f} s"
+        status, message = "interrupted", f"interrupted by {by}{where}"
         raise
     except Exception as err:  # noqa: BLE001 - the sinks must close on any error
         status, message = "error", f"{type(err).__name__}: {err}"
@@ -270,26 +273,37 @@ def simulate(testbed: Testbed, profile, scenario: Scenario, controller, *,
                      metrics_sink.metrics(warnings, plant.cavitation_steps), profile)
 
 
+#: The signals that end a run: Ctrl-C, ``kill``/``timeout``/container stop, a closed terminal.
+RUN_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+
+
 @contextlib.contextmanager
 def _interrupts_deferred():
-    """Hold a Ctrl-C (SIGINT) that arrives inside the block until its end, then raise
-    KeyboardInterrupt: the compiled loop spends most of its Python time inside the
-    sinks, and the MCAP writer must not be interrupted between two records.  Only the
-    main thread receives signals; elsewhere the block runs as it is."""
+    """Hold SIGINT, SIGTERM and SIGHUP arriving inside the block until its end, then do
+    what each would have done (its previous handler; the default: KeyboardInterrupt for
+    SIGINT, the default action of the others): the compiled loop spends most of its
+    Python time inside the sinks, and the MCAP writer must not be interrupted between two
+    records.  Only the main thread receives signals; elsewhere the block runs as it is."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
     caught = []
-    previous = signal.signal(signal.SIGINT, lambda signum, frame: caught.append(signum))
+    previous = {}
     try:
+        for signum in RUN_SIGNALS:
+            previous[signum] = signal.signal(signum, lambda n, frame: caught.append(n))
         yield
     finally:
-        signal.signal(signal.SIGINT, previous)
-    if caught:                           # now what would have happened
-        if callable(previous):
-            previous(signal.SIGINT, None)
-        elif previous != signal.SIG_IGN:
-            raise KeyboardInterrupt
+        for signum, handler in previous.items():
+            signal.signal(signum, signal.SIG_DFL if handler is None else handler)
+    for signum in dict.fromkeys(caught):     # now what would have happened, in order
+        handler = previous[signum]
+        if callable(handler):
+            handler(signum, None)
+        elif handler == signal.SIG_DFL:
+            if signum == signal.SIGINT:
+                raise KeyboardInterrupt
+            signal.raise_signal(signum)
 
 
 #: Samples per call of the compiled loop (0.05 s at 10 kHz: the sinks see them a chunk late).

@@ -1,20 +1,32 @@
 """One headless run into a folder: the MCAP log, ``summary.json`` and the review plots.
 
-:func:`execute` runs a :class:`~bbw_mj.runs.spec.RunSpec` with the MCAP writer
-as a sink of the loop (model, parameters and scenario attached), then writes
-the summary and the plots.
+:func:`execute` claims the folder (:func:`bbw_mj.runs.outdir.claim`: lock, no silent
+replacement of an earlier run), streams the log as ``run.mcap.partial`` (the MCAP
+writer is a sink of the loop; model, parameters and scenario attached), makes the
+plots in a staging folder, then renames the finished log and the plots into place
+and writes ``summary.json`` atomically, last.  A run killed outright (SIGKILL, power
+loss) leaves ``run.mcap.partial`` and a marker saying ``partial``; a run stopped by
+SIGINT/SIGTERM/SIGHUP, a divergence or an I/O error has a summary with its true
+status (ok, interrupted, diverged, error) and signal.
 """
 
 from __future__ import annotations
 
 import json
 import math
+import os
+import shutil
 from dataclasses import dataclass
 from pathlib import Path
 
 import tomli_w
 
+from bbw_mj.runs.endings import signal_of, signals_recorded
+from bbw_mj.runs.outdir import OutputIOError, claim, io_error
 from bbw_mj.runs.spec import RunSpec
+
+#: The suffix of a log being written (or left by a killed run).
+PARTIAL = ".partial"
 
 
 @dataclass
@@ -22,33 +34,87 @@ class RunOutput:
     """What :func:`execute` wrote and measured."""
 
     folder: Path
-    log: Path
+    log: Path | None
     summary: Path
     plots: dict
     metrics: dict
     status: str
     message: str = ""
+    signal: str | None = None
+
+
+class _GuardedSink:
+    """The MCAP sink with its OS errors named (operation and path, once) and its
+    finish made safe to call twice; ``clean`` when the log was closed complete."""
+
+    def __init__(self, sink, path: Path):
+        self.sink, self.path = sink, path
+        self.error: OutputIOError | None = None
+        self.finished = self.clean = False
+
+    def _call(self, op, fn, *args):
+        try:
+            return fn(*args)
+        except OSError as err:
+            if self.error is None:
+                self.error = io_error(op, self.path, err)
+            raise self.error from None
+
+    def start(self, info):
+        self._call("create the log", self.sink.start, info)
+
+    def sample(self, *args):
+        self._call("write the log", self.sink.sample, *args)
+
+    def samples(self, *args):
+        self._call("write the log", self.sink.samples, *args)
+
+    def warning(self, *args):
+        self._call("write the log", self.sink.warning, *args)
+
+    def finish(self, status, message=""):
+        if self.finished:
+            return
+        self.finished = True
+        try:
+            self.sink.finish(status, message)
+        except OSError as err:
+            if self.error is None:       # (a second error after the first is not news)
+                self.error = io_error("finish the log", self.path, err)
+                raise self.error from None
+        self.clean = self.error is None
 
 
 def execute(spec: RunSpec, out: str | Path, *, progress=None, plots: bool = True,
-            argv=None, log_name: str = "run.mcap") -> RunOutput:
+            argv=None, log_name: str = "run.mcap", overwrite: bool = False) -> RunOutput:
     """Run ``spec``; write ``run.mcap``, ``summary.json`` and the plots into ``out``.
 
-    Without plots no arrays are kept (memory flat in the run's length); the
-    plots can be made later from the log (``bbw-mj plot``).
+    ``out`` must not hold another output unless ``overwrite`` (its files are then
+    removed first); a folder another process writes is refused
+    (:class:`~bbw_mj.runs.outdir.FolderBusy`).  Without plots no arrays are kept
+    (memory flat in the run's length); the plots can be made later from the log
+    (``bbw-mj plot``).
 
-    On a divergence the log is finished with the diagnostic and ``summary.json``
-    records it; the :class:`SimulationDiverged` is then re-raised.
+    A divergence, an interrupt (:class:`KeyboardInterrupt`, or
+    :class:`~bbw_mj.runs.endings.Interrupted` carrying the signal) or an error finishes
+    the log with the diagnostic and is recorded in ``summary.json``, then re-raised;
+    an OS error is raised as :class:`~bbw_mj.runs.outdir.OutputIOError`.
     """
+    command = " ".join(argv) if argv else "bbw_mj.execute"
+    with claim(out, "run", overwrite=overwrite, command=command) as folder:
+        return _execute(spec, folder, progress, plots, argv, log_name)
+
+
+def _execute(spec, folder, progress, plots, argv, log_name) -> RunOutput:
     from bbw_mj.errors import SimulationDiverged
+    from bbw_mj.logs.atomic import write_atomic
     from bbw_mj.logs.mcap import McapSink
-    from bbw_mj.runs.provenance import provenance
     from bbw_mj.loop.channels import CHANNELS
     from bbw_mj.loop.metrics import compute_metrics
     from bbw_mj.rig.spec import model_xml
+    from bbw_mj.runs.provenance import provenance
 
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    out = folder.path
     params, scenario_table = spec.to_tables()
     attachments = {
         "model.xml": ("application/xml", model_xml(spec.testbed, scene=False,
@@ -56,31 +122,101 @@ def execute(spec: RunSpec, out: str | Path, *, progress=None, plots: bool = True
         "params.toml": ("application/toml", tomli_w.dumps(params).encode()),
         "scenario.toml": ("application/toml", tomli_w.dumps(scenario_table).encode()),
     }
-    log_path = out / log_name
-    sink = McapSink(log_path, units=CHANNELS, attachments=attachments,
-                    metadata=provenance(spec.sensors.seed, argv))
+    log_path, partial = out / log_name, out / (log_name + PARTIAL)
+    folder.add(partial.name, log_path.name, "summary.json")
+    sink = _GuardedSink(McapSink(partial, units=CHANNELS, attachments=attachments,
+                                 metadata=provenance(spec.sensors.seed, argv)), partial)
     sinks = [sink] + ([progress] if progress is not None else [])
-    status, message, metrics = "ok", "", {}
-    result = None
+    status, message, metrics, signum, failure = "ok", "", {}, None, None
+    result, written, staging = None, {}, None
     try:
         result = spec.simulate(sinks=sinks, record=plots)
         metrics = compute_metrics(result, spec.feel)
     except SimulationDiverged as err:
-        status, message = "diverged", str(err)
-        raise
+        status, message, failure = "diverged", str(err), err
+    except KeyboardInterrupt as err:
+        signum = signal_of(err)
+        status, failure = "interrupted", err
+        message = f"interrupted by {_signal_name(signum)}"
+    except Exception as err:  # noqa: BLE001 - recorded in the summary, then re-raised
+        failure = sink.error if isinstance(err, OSError) and sink.error else err
+        status, message = "error", _one_line(failure)
     finally:
-        summary = {"status": status, "message": message, "log": str(log_path),
+        try:
+            sink.finish(status, message)     # when the loop never reached its finish
+        except OSError as err:
+            failure = failure or err
+            status, message = "error", _one_line(err)
+    if status == "ok" and plots and result is not None:
+        try:
+            from bbw_mj.plots.review import review_plots
+            staging = folder.staging()
+            written = review_plots(result.channels, spec.feel, staging,
+                                   title=f"{spec.scenario.name}, {spec.controller}")
+            folder.add(*[Path(p).name for p in written.values()])
+        except KeyboardInterrupt as err:
+            signum = signal_of(err)
+            status, failure = "interrupted", err
+            message = (f"interrupted by {_signal_name(signum)} while writing the plots "
+                       "(the log is complete)")
+            written = {}
+        except OSError as err:
+            failure = io_error("write the plots into", staging or out, err)
+            status, message, written = "error", str(failure), {}
+    with signals_recorded() as late:     # the renames and the summary are not cut in half
+        final_log = None
+        try:
+            if sink.clean and partial.exists():
+                os.replace(partial, log_path)
+                final_log = log_path
+            elif partial.exists():
+                if partial.stat().st_size < 8:      # not even the MCAP magic: no log
+                    partial.unlink()
+                else:
+                    final_log = partial
+            placed = {}
+            for k, p in written.items():
+                os.replace(p, out / Path(p).name)
+                placed[k] = out / Path(p).name
+            written = placed
+        except OSError as err:
+            failure = io_error("rename into place in", out, err)
+            status, message = "error", str(failure)
+        finally:
+            if staging is not None:
+                shutil.rmtree(staging, ignore_errors=True)
+        summary = {"status": status, "message": message,
+                   "signal": None if signum is None else _signal_name(signum),
+                   "partial": final_log is not None and final_log.name.endswith(PARTIAL),
+                   "log": None if final_log is None else str(final_log),
                    "metrics": metrics, "run": params["run"],
                    "testbed": spec.testbed.name, "feel": spec.feel.name,
                    "scenario": spec.scenario.name,
                    "warnings": result.warnings if result is not None else {}}
-        (out / "summary.json").write_text(json.dumps(summary, indent=1, default=_json_default))
-    written = {}
-    if plots and result is not None:
-        from bbw_mj.plots.review import review_plots
-        written = review_plots(result.channels, spec.feel, out,
-                               title=f"{spec.scenario.name}, {spec.controller}")
-    return RunOutput(out, log_path, out / "summary.json", written, metrics, status, message)
+        try:
+            write_atomic(out / "summary.json",
+                         json.dumps(summary, indent=1, default=_json_default))
+            folder.commit("complete" if status == "ok" else status)
+        except OSError as err:           # the first failure is the one to report
+            failure = failure or io_error("write the run summary", out / "summary.json", err)
+    if late:
+        import sys
+        print(f"bbw-mj: {_signal_name(late[0])} arrived while the finished run was being "
+              "saved; it was saved first", file=sys.stderr)
+    if failure is not None:
+        raise failure
+    return RunOutput(out, final_log, out / "summary.json", written, metrics, status, message)
+
+
+def _signal_name(signum: int) -> str:
+    import signal
+    return signal.Signals(signum).name
+
+
+def _one_line(err: BaseException) -> str:
+    text = str(err).strip().splitlines()
+    return (text[0] if text else type(err).__name__) if isinstance(err, OSError) \
+        else f"{type(err).__name__}: {err}"
 
 
 def _json_default(x):

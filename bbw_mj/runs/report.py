@@ -18,14 +18,19 @@ def _metrics_rows(metrics: dict) -> str:
     return "\n".join(rows)
 
 
-def write_report(log_path: str | Path, out: str | Path | None = None) -> Path:
-    """Write ``report.html`` beside the log (or to ``out``) from the log alone."""
+def write_report(log_path: str | Path, out: str | Path | None = None, *, log=None) -> Path:
+    """Write ``report.html`` beside the log (or to ``out``) from the log alone (``log``:
+    the log already read); a partial run's log (``*.partial``) is read as a stream and
+    the report says it is partial."""
+    from bbw_mj.logs.atomic import write_atomic
+    from bbw_mj.runs.outdir import is_partial_log
     from bbw_mj.feel.profile import feel_profile_from_toml_table
     from bbw_mj.loop.metrics import metrics_from_channels
     from bbw_mj.plots.review import review_plots
 
     log_path = Path(log_path)
-    log = read_log(log_path)
+    partial = is_partial_log(log_path)
+    log = log if log is not None else read_log(log_path, stream=partial)
     params = tomllib.loads(log.params_toml)
     scenario = tomllib.loads(log.attachments.get("scenario.toml", b"").decode())
     profile = feel_profile_from_toml_table(params["feel"])
@@ -41,6 +46,8 @@ def write_report(log_path: str | Path, out: str | Path | None = None) -> Path:
                    f"</figcaption></figure>" for k, v in images.items())
     prov = "".join(f"<tr><td>{html.escape(k)}</td><td><code>{html.escape(v)}</code></td></tr>"
                    for k, v in run_md.items())
+    partial_note = (" (<b>partial run</b>: its writer was killed or failed; the data end at "
+                    "its last complete chunk)") if partial else ""
     doc = f"""<!DOCTYPE html>
 <html lang="en"><head><meta charset="utf-8">
 <title>bbw-mj report: {html.escape(log_path.name)}</title>
@@ -51,7 +58,7 @@ figure {{ margin: 1em 0; }} img {{ max-width: 100%; }} pre {{ background: #f6f6f
 overflow-x: auto; }}
 </style></head><body>
 <h1>bbw-mj run report</h1>
-<p>Log <code>{html.escape(str(log_path))}</code> — status <b>{html.escape(log.status)}</b>;
+<p>Log <code>{html.escape(str(log_path))}</code> — status <b>{html.escape(log.status)}</b>{partial_note};
 scenario <b>{html.escape(scenario.get('name', ''))}</b>,
 controller <b>{html.escape(str(params['run']['controller']))}</b>,
 testbed <b>{html.escape(params['testbed']['name'])}</b>, feel <b>{html.escape(profile.name)}</b>.</p>
@@ -65,5 +72,5 @@ testbed <b>{html.escape(params['testbed']['name'])}</b>, feel <b>{html.escape(pr
 """
     out = Path(out) if out else log_path.with_name("report.html")
     out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(doc)
+    write_atomic(out, doc)
     return out

@@ -90,7 +90,7 @@ def evaluate_case(task: CaseTask) -> dict:
                 from bbw_mj.runs.execute import execute
                 # The log names the case, not the worker's command line: a case's
                 # log is the same file whichever executor ran it.
-                out = execute(spec, task.log_dir, plots=False,
+                out = execute(spec, task.log_dir, plots=False, overwrite=True,  # its own folder
                               argv=["bbw-mj", "sweep", "case", task.case_hash])
                 metrics, log = out.metrics, str(out.log)
             else:

@@ -1,0 +1,338 @@
+"""Output folders as transactions: one writer at a time, no silent replacement, no mixing.
+
+Every command that writes an output folder (``run``, ``compare``, ``sweep``, ``optimize``)
+claims it with :func:`claim`:
+
+* ``--out ""`` is refused (it would mean the current folder, unnoticed);
+* a lock file ``.bbw-mj.lock`` (JSON: PID, host, command, start time) is created
+  atomically; a second writer fails at once (:class:`FolderBusy`, one line).  A lock
+  whose PID is dead on this host is stale: it is taken over, with a message;
+* the folder's marker ``.bbw-mj.json`` (kind, state, the files the tool wrote) tells
+  what an earlier output is.  A folder holding another output (marker, or a
+  ``summary.json``/``run.mcap`` of a run written before markers existed) is refused
+  unless ``overwrite``; then exactly the files that output wrote are removed first
+  (never a whole folder, never a file the tool did not write).  Resumable kinds
+  (sweep, optimize) continue an output of their own kind;
+* the marker says ``"state": "partial"`` until :meth:`OutputFolder.commit`: a killed
+  writer leaves a folder that says it is partial.
+
+:class:`OutputIOError` turns an OS error (disk full, permission, read-only file
+system, I/O error) into one line naming the operation and the path.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import errno
+import json
+import os
+import shutil
+import socket
+import sys
+import time
+from pathlib import Path
+
+from bbw_mj.errors import BbwError
+from bbw_mj.logs.atomic import write_atomic
+
+LOCK = ".bbw-mj.lock"
+MARKER = ".bbw-mj.json"
+#: Prefix of the staging folders a writer fills before renaming their files into place.
+STAGING = ".bbw-mj-staging-"
+#: Files each kind wrote before the marker existed (recognised and removed on overwrite).
+LEGACY = {
+    "run": ("summary.json", "run.mcap", "run.mcap.partial", "report.html",
+            "fig5_force_travel.png", "fig8_position.png", "fig9_velocity.png",
+            "pressures_valve.png"),
+    "compare": ("compare.csv", "compare.md", "pedal_ratio.png", "linkage.png"),
+    "sweep": ("sweep.toml", "sweep.json", "results.csv"),
+    "optimize": ("optimize.toml", "optimize.json", "history.csv", "best_testbed.toml"),
+}
+#: Which legacy file identifies an earlier output of each kind.
+_SIGNATURE = {"run": ("summary.json", "run.mcap", "run.mcap.partial"),
+              "compare": ("compare.csv",), "sweep": ("sweep.json", "results.csv"),
+              "optimize": ("optimize.json", "optimize.toml")}
+RESUMABLE = ("sweep", "optimize")
+
+
+class OutputFolderError(BbwError):
+    """An output folder cannot be used (held by another output, locked, not a folder)."""
+
+
+class FolderBusy(OutputFolderError):
+    """Another live process holds the folder's lock."""
+
+
+class OutputIOError(BbwError, OSError):
+    """An OS error while writing an output, with the operation and the path."""
+
+    def __init__(self, op: str, path, err: OSError):
+        self.op, self.path, self.cause = op, str(path), err
+        why = err.strerror or str(err)
+        OSError.__init__(self, err.errno, f"cannot {op} {path}: {why}")
+
+    def __str__(self) -> str:
+        return self.args[1]
+
+
+def io_error(op: str, path, err: OSError) -> OutputIOError:
+    """``err`` as an :class:`OutputIOError` (an OutputIOError is kept as it is)."""
+    return err if isinstance(err, OutputIOError) else OutputIOError(op, path, err)
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    except (OverflowError, ValueError):
+        return False
+    return True
+
+
+def _read_json(path: Path) -> dict | None:
+    """A small JSON file as a dict; None when missing, empty or not a JSON object."""
+    try:
+        value = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError, UnicodeDecodeError):
+        return None
+    return value if isinstance(value, dict) else None
+
+
+def _lock_text(command: str) -> str:
+    return json.dumps({"pid": os.getpid(), "host": socket.gethostname(), "command": command,
+                       "started": time.strftime("%Y-%m-%dT%H:%M:%S%z")})
+
+
+def _create_lock(lock: Path, text: str) -> bool:
+    """Create ``lock`` holding ``text`` atomically (complete or absent); False if it exists."""
+    tmp = lock.with_name(f"{lock.name}.{os.getpid()}.tmp")
+    try:
+        with open(tmp, "w", encoding="utf-8") as fh:
+            fh.write(text)
+        try:
+            os.link(tmp, lock)
+        except FileExistsError:
+            return False
+        except OSError as err:           # no hard links here: exclusive create instead
+            if err.errno not in (errno.EPERM, errno.ENOTSUP, errno.EOPNOTSUPP, errno.EXDEV):
+                raise
+            try:
+                fd = os.open(lock, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
+            except FileExistsError:
+                return False
+            with os.fdopen(fd, "w", encoding="utf-8") as fh:
+                fh.write(text)
+        return True
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
+def acquire_lock(folder: Path, command: str) -> Path:
+    """Take ``folder``'s lock; raise :class:`FolderBusy` when a live process holds it."""
+    lock = folder / LOCK
+    text = _lock_text(command)
+    for _ in range(20):
+        try:
+            if _create_lock(lock, text):
+                return lock
+        except OSError as err:
+            raise io_error("create the lock file", lock, err) from None
+        owner = _read_json(lock)
+        if owner is None:                # being written by its owner, or damaged
+            try:
+                age = time.time() - lock.stat().st_mtime
+            except FileNotFoundError:
+                continue
+            if age < 5.0:
+                time.sleep(0.05)
+                continue
+            owner = {}
+        pid, host = owner.get("pid"), owner.get("host")
+        here = host == socket.gethostname()
+        if isinstance(pid, int) and (not here or _pid_alive(pid)):
+            where = "this host" if here else f"host {host}"
+            raise FolderBusy(f"{folder} is in use by PID {pid} on {where} "
+                             f"({owner.get('command', 'bbw-mj')}, since "
+                             f"{owner.get('started', '?')}); wait for it or choose another "
+                             f"--out (lock: {lock})")
+        print(f"bbw-mj: taking over the stale lock {lock} (PID {pid} on {host or '?'} "
+              "is not running)", file=sys.stderr)
+        stale = lock.with_name(f"{lock.name}.stale.{os.getpid()}")
+        try:
+            os.replace(lock, stale)
+            stale.unlink(missing_ok=True)
+        except FileNotFoundError:
+            pass                         # another writer took it over first: try again
+        except OSError as err:
+            raise io_error("remove the stale lock file", lock, err) from None
+    raise FolderBusy(f"{folder}: could not take the lock {lock}")
+
+
+def earlier_output(folder: Path) -> tuple[str, dict] | None:
+    """(kind, marker) of the output ``folder`` holds, or None (an empty or foreign folder)."""
+    marker = _read_json(folder / MARKER)
+    if marker is not None and marker.get("kind") in LEGACY:
+        return marker["kind"], marker
+    for kind, names in _SIGNATURE.items():
+        if any((folder / n).is_file() for n in names):
+            return kind, {"kind": kind, "state": "unknown (no marker)",
+                          "files": [n for n in LEGACY[kind] if (folder / n).exists()]}
+    return None
+
+
+def _own_file(folder: Path, name) -> Path | None:
+    """``folder/name`` when ``name`` is a plain file name (no folder part, not . or ..)."""
+    if not isinstance(name, str) or name in ("", ".", "..") or Path(name).name != name:
+        return None
+    return folder / name
+
+
+def remove_output(folder: Path, marker: dict) -> list[str]:
+    """Remove the files an earlier output wrote (its marker's list and its kind's names)."""
+    kind = marker.get("kind")
+    names = list(dict.fromkeys([*marker.get("files", []), *LEGACY.get(kind, ()), MARKER]))
+    removed = []
+    for name in names:
+        p = _own_file(folder, name)
+        if p is None or not (p.is_file() or p.is_symlink()):
+            continue
+        try:
+            p.unlink()
+        except OSError as err:
+            raise io_error("remove the earlier output's file", p, err) from None
+        removed.append(name)
+    for staging in folder.glob(STAGING + "*"):     # staging folders of killed writers
+        if staging.is_dir() and not staging.is_symlink():
+            shutil.rmtree(staging, ignore_errors=True)
+    return removed
+
+
+class OutputFolder:
+    """A claimed output folder: its lock, its marker and the files written so far."""
+
+    def __init__(self, path: Path, kind: str, lock: Path, command: str):
+        self.path, self.kind, self.lock, self.command = path, kind, lock, command
+        self.files: list[str] = []
+        self.state = "partial"
+
+    def _write_marker(self) -> None:
+        text = json.dumps({"kind": self.kind, "state": self.state, "files": self.files,
+                           "command": self.command, "pid": os.getpid(),
+                           "host": socket.gethostname(),
+                           "written": time.strftime("%Y-%m-%dT%H:%M:%S%z")}, indent=1)
+        try:
+            write_atomic(self.path / MARKER, text)
+        except OSError as err:
+            raise io_error("write the folder marker", self.path / MARKER, err) from None
+
+    def add(self, *names: str) -> None:
+        """Record files (names inside the folder) as this output's, before writing them."""
+        new = [n for n in names if n not in self.files]
+        if new:
+            self.files.extend(new)
+            self._write_marker()
+
+    def forget(self, *names: str) -> None:
+        """Drop names of files this output no longer has (renamed or removed)."""
+        self.files = [n for n in self.files if n not in names]
+
+    def staging(self) -> Path:
+        """A fresh staging folder inside the output (listed as this output's)."""
+        name = f"{STAGING}{os.getpid()}"
+        self.add(name)
+        p = self.path / name
+        shutil.rmtree(p, ignore_errors=True)
+        p.mkdir()
+        return p
+
+    def commit(self, state: str = "complete") -> None:
+        """Mark the output finished (``state``: complete, or the run's status)."""
+        self.files = [n for n in self.files if (self.path / n).exists()]
+        self.state = state
+        self._write_marker()
+
+    def release(self) -> None:
+        with contextlib.suppress(FileNotFoundError):
+            self.lock.unlink()
+
+
+def is_partial_log(path) -> bool:
+    """A log a run left unfinished (``*.partial``, see :mod:`bbw_mj.runs.execute`)."""
+    return Path(path).name.endswith(".partial")
+
+
+def read_summary(folder) -> tuple[dict | None, str | None]:
+    """(summary, None) of ``folder/summary.json``; (None, None) when there is none;
+    (None, problem) when it is empty, not JSON or not an object (one line)."""
+    path = Path(folder) / "summary.json"
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        marker = _read_json(Path(folder) / MARKER)
+        if marker is not None and marker.get("state") == "partial":
+            return None, f"none: {folder} holds a partial {marker.get('kind', 'run')} " \
+                         "(its writer was killed or failed)"
+        return None, None
+    except (OSError, UnicodeDecodeError) as err:
+        return None, f"{path} unreadable ({getattr(err, 'strerror', None) or err})"
+    if not text.strip():
+        return None, f"{path} is empty (its writer failed); metrics not shown"
+    try:
+        value = json.loads(text)
+    except ValueError as err:
+        return None, f"{path} is not JSON ({err}); metrics not shown"
+    if not isinstance(value, dict):
+        return None, f"{path} is not a JSON object; metrics not shown"
+    return value, None
+
+
+def check_out_arg(out) -> Path:
+    """``--out`` as a Path; an empty value is refused."""
+    if out is None or not str(out).strip():
+        raise OutputFolderError("--out is empty: give an output folder (e.g. --out runs/case1)")
+    return Path(out)
+
+
+@contextlib.contextmanager
+def claim(out, kind: str, *, overwrite: bool = False, command: str = "bbw-mj"):
+    """Claim ``out`` for an output of ``kind``; yield an :class:`OutputFolder`.
+
+    Creates the folder, takes its lock (released at the end, whatever happens),
+    refuses (or with ``overwrite`` removes) an earlier output, and writes the
+    marker with state ``partial``.
+    """
+    if kind not in LEGACY:
+        raise ValueError(f"unknown output kind {kind!r}")
+    folder = check_out_arg(out)
+    if folder.exists() and not folder.is_dir():
+        raise OutputFolderError(f"--out {folder} is a file, not a folder")
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise io_error("create the output folder", folder, err) from None
+    lock = acquire_lock(folder, command)
+    try:
+        found = earlier_output(folder)
+        if found is not None:
+            old_kind, marker = found
+            resume = old_kind == kind and kind in RESUMABLE
+            if not resume:
+                if not overwrite:
+                    state = marker.get("state", "?")
+                    raise OutputFolderError(
+                        f"{folder} holds an earlier {old_kind} output (state: {state}); "
+                        "pass --overwrite to replace it or choose another --out")
+                removed = remove_output(folder, marker)
+                print(f"bbw-mj: --overwrite: removed the earlier {old_kind} output's "
+                      f"{len(removed)} files from {folder}", file=sys.stderr)
+        of = OutputFolder(folder, kind, lock, command)
+        if found is not None and found[0] == kind and kind in RESUMABLE:
+            of.files = [n for n in found[1].get("files", []) if isinstance(n, str)]
+        of._write_marker()
+        yield of
+    finally:
+        with contextlib.suppress(FileNotFoundError):
+            lock.unlink()
