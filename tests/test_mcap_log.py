@@ -147,12 +147,12 @@ def test_sigkill_leaves_a_recoverable_stream(tmp_path):
     out = tmp_path / "k"
     proc = run_cli_background(["run", "--duration", "3", "--no-plots", "--quiet", "--out", str(out)],
                               tmp_path)
-    wait_for_growth(out / "run.mcap", 1_500_000, proc)
+    wait_for_growth(out / "run.mcap.partial", 1_500_000, proc)   # renamed run.mcap on finish
     proc.send_signal(signal.SIGKILL)
     proc.wait(timeout=30)
     with pytest.raises(LogError, match="stream=True"):
-        read_log(out / "run.mcap")
-    log = read_log(out / "run.mcap", stream=True)
+        read_log(out / "run.mcap.partial")
+    log = read_log(out / "run.mcap.partial", stream=True)
     t = log.topics["/piston"]["time"]
     assert len(t) > 100 and np.all(np.diff(t) > 0) and t[0] == 0.0
     # every topic recovered up to the same last finished chunk (within one chunk)
@@ -163,12 +163,12 @@ def test_sigint_finishes_the_log_with_a_diagnostic(tmp_path):
     out = tmp_path / "i"
     proc = run_cli_background(["run", "--duration", "3", "--no-plots", "--quiet", "--out", str(out)],
                               tmp_path)
-    wait_for_growth(out / "run.mcap", 1_500_000, proc)
+    wait_for_growth(out / "run.mcap.partial", 1_500_000, proc)
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 130, err.decode()
     log = read_log(out / "run.mcap")
-    assert log.status == "interrupted" and "interrupted at t =" in log.events[-1]["message"]
+    assert log.status == "interrupted" and "interrupted by SIGINT" in log.events[-1]["message"]
     assert len(err.decode().strip().splitlines()) == 1
 
 

@@ -45,11 +45,10 @@ def show_progress(args) -> bool:
     return sys.stderr.isatty() and not args.quiet
 
 
-def add_out_args(p: argparse.ArgumentParser, default: str | None, what: str = "output") -> None:
+def add_out_args(p: argparse.ArgumentParser, default: str | None, help: str) -> None:
     """--out DIR and --overwrite (bbw_mj.runs.outdir: a folder holding another output is
     refused unless --overwrite, which removes that output's files first)."""
-    shown = f" (default: {default})" if default else ""
-    p.add_argument("--out", default=default, metavar="DIR", help=f"{what} folder{shown}")
+    p.add_argument("--out", default=default, metavar="DIR", help=help)
     p.add_argument("--overwrite", action="store_true",
                    help="replace an earlier output in --out (only the files bbw-mj wrote "
                         "there are removed)")

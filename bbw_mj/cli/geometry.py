@@ -12,7 +12,21 @@ import dataclasses
 import sys
 from pathlib import Path
 
-from bbw_mj.cli.common import add_controller_args, print_rows, show_progress
+from bbw_mj.cli.common import add_controller_args, add_out_args, print_rows, show_progress
+
+
+def _claim(args, kind: str, out):
+    """The output folder of this command, claimed (bbw_mj.runs.outdir: lock, marker)."""
+    from bbw_mj.runs.outdir import claim
+    return claim(out, kind, overwrite=args.overwrite,
+                 command=" ".join(["bbw-mj", *getattr(args, "argv", [args.command])]))
+
+
+def _commit(folder, files: dict) -> None:
+    """Record the files the command wrote (inside the folder) and mark it complete."""
+    names = [Path(p).name for p in files.values() if Path(p).parent == folder.path]
+    folder.add(*names)
+    folder.commit()
 
 
 def _add_executor_args(p: argparse.ArgumentParser) -> None:
@@ -70,16 +84,18 @@ def cmd_compare(args) -> int:
 
     testbeds = [load_testbed(t) for t in args.testbeds]
     scenarios = [load_scenario(s) for s in (args.scenario or ["fast-apply"])]
-    ex = _executor(args) if not args.kinematics_only else None
-    try:
-        result = compare_testbeds(
-            testbeds, scenarios, load_feel_profile(args.feel), args.out, ex,
-            controller=args.controller, setting=args.setting, duration=args.duration,
-            physics_step=args.physics_step, control_period=1.0 / args.control_rate,
-            seed=args.seed, simulate=not args.kinematics_only)
-    finally:
-        if ex is not None:
-            ex.shutdown(cancel_futures=True)
+    with _claim(args, "compare", args.out) as folder:
+        ex = _executor(args) if not args.kinematics_only else None
+        try:
+            result = compare_testbeds(
+                testbeds, scenarios, load_feel_profile(args.feel), folder.path, ex,
+                controller=args.controller, setting=args.setting, duration=args.duration,
+                physics_step=args.physics_step, control_period=1.0 / args.control_rate,
+                seed=args.seed, simulate=not args.kinematics_only)
+        finally:
+            if ex is not None:
+                ex.shutdown(cancel_futures=True)
+        _commit(folder, result.files)
     print(result.markdown, end="")
     for k, v in result.files.items():
         print(f"  {k}: {v}")
@@ -89,15 +105,17 @@ def cmd_compare(args) -> int:
 def cmd_sweep(args) -> int:
     from bbw_mj.studies.sweep.runner import run_sweep
     d = _definition(args)
-    out = Path(args.out or f"runs/sweep-{d.name}")
-    ex = _executor(args)
-    try:
-        print(f"sweep '{d.name}': {len(d.cases())} cases ({d.model}) on "
-              f"{getattr(ex, 'description', type(ex).__name__)} -> {out}", file=sys.stderr)
-        r = run_sweep(d, out, ex, logs=args.logs, progress=show_progress(args),
-                      plots=not args.no_plots)
-    finally:
-        ex.shutdown(cancel_futures=True)
+    out = Path(args.out if args.out is not None else f"runs/sweep-{d.name}")
+    with _claim(args, "sweep", args.out if args.out is not None else out) as folder:
+        ex = _executor(args)
+        try:
+            print(f"sweep '{d.name}': {len(d.cases())} cases ({d.model}) on "
+                  f"{getattr(ex, 'description', type(ex).__name__)} -> {out}", file=sys.stderr)
+            r = run_sweep(d, out, ex, logs=args.logs, progress=show_progress(args),
+                          plots=not args.no_plots)
+        finally:
+            ex.shutdown(cancel_futures=True)
+        _commit(folder, r.files)
     c = r.counts
     rows = [("cases", f"{len(r.rows)} ({r.evaluated} run now, {r.reused} reused)", ""),
             ("ok / invalid / diverged / error",
@@ -120,15 +138,18 @@ def cmd_sweep(args) -> int:
 def cmd_optimize(args) -> int:
     from bbw_mj.studies.optimize import optimize
     d = _definition(args)
-    out = Path(args.out or f"runs/optimize-{d.name}")
-    ex = _executor(args)
-    try:
-        print(f"optimize '{d.name}' over {', '.join(f.path for f in d.fields)} ({d.model}) "
-              f"on {getattr(ex, 'description', type(ex).__name__)} -> {out}", file=sys.stderr)
-        r = optimize(d, ex, out, maxiter=args.maxiter, popsize=args.popsize, tol=args.tol,
-                     seed=args.seed, polish=args.polish, progress=show_progress(args))
-    finally:
-        ex.shutdown(cancel_futures=True)
+    out = Path(args.out if args.out is not None else f"runs/optimize-{d.name}")
+    with _claim(args, "optimize", args.out if args.out is not None else out) as folder:
+        ex = _executor(args)
+        try:
+            print(f"optimize '{d.name}' over {', '.join(f.path for f in d.fields)} ({d.model}) "
+                  f"on {getattr(ex, 'description', type(ex).__name__)} -> {out}",
+                  file=sys.stderr)
+            r = optimize(d, ex, out, maxiter=args.maxiter, popsize=args.popsize, tol=args.tol,
+                         seed=args.seed, polish=args.polish, progress=show_progress(args))
+        finally:
+            ex.shutdown(cancel_futures=True)
+        _commit(folder, r.files)
     rows = [("best point", _point_text(d.fields, r.values), ""),
             ("objective J", f"{r.objective:.6g}", ""),
             ("candidates", f"{r.evaluations} run, {r.reused} reused, {r.generations} "
@@ -168,7 +189,7 @@ def register(subparsers) -> None:
     p.add_argument("--seed", type=int, default=1, help="sensor-noise seed (realistic)")
     p.add_argument("--kinematics-only", action="store_true",
                    help="no simulation: linkage figures, pedal ratio and schematic only")
-    p.add_argument("--out", default="runs/compare", metavar="DIR", help="output folder")
+    add_out_args(p, "runs/compare", "output folder (default: %(default)s)")
     _add_executor_args(p)
     p.set_defaults(func=cmd_compare)
 
@@ -176,8 +197,8 @@ def register(subparsers) -> None:
         "sweep", help="run a grid / Latin-hypercube sweep of testbed fields (resumable)")
     p.add_argument("definition", metavar="SWEEP.toml",
                    help="sweep definition (see models/sweeps/example.toml)")
-    p.add_argument("--out", default=None, metavar="DIR",
-                   help="output folder (default: runs/sweep-NAME); run again to resume")
+    add_out_args(p, None, "output folder (default: runs/sweep-NAME); run again to resume "
+                          "(an earlier sweep's finished cases are reused)")
     p.add_argument("--logs", action="store_true", help="write an MCAP log per case")
     p.add_argument("--no-plots", action="store_true", help="skip the maps and ranking plots")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -190,8 +211,8 @@ def register(subparsers) -> None:
                          "write the best testbed")
     p.add_argument("definition", metavar="SWEEP.toml",
                    help="sweep definition: its fields' bounds are the search box")
-    p.add_argument("--out", default=None, metavar="DIR",
-                   help="output folder (default: runs/optimize-NAME); run again to resume")
+    add_out_args(p, None, "output folder (default: runs/optimize-NAME); run again to resume "
+                          "(an earlier search's evaluations are reused)")
     p.add_argument("--maxiter", type=int, default=30, help="generations (default: %(default)s)")
     p.add_argument("--popsize", type=int, default=10,
                    help="population per field (default: %(default)s)")

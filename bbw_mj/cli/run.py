@@ -29,7 +29,8 @@ def register(sub) -> None:
     p.add_argument("--feel", default="conventional", metavar="NAME_OR_FILE",
                    help="pedal-feel profile: built-in name or TOML file (default: %(default)s)")
     add_controller_args(p)
-    add_out_args(p, None, f"output (default: {DEFAULT_OUT}, replaced by each run that names no)")
+    add_out_args(p, None, f"output folder (default: {DEFAULT_OUT}, which each run without "
+                          "--out replaces)")
     p.add_argument("--control-rate", type=float, default=10000.0, metavar="HZ",
                    help="controller rate, Hz (default: %(default)g)")
     p.add_argument("--physics-step", type=float, default=None, metavar="S",

@@ -39,12 +39,14 @@ LOCK = ".bbw-mj.lock"
 MARKER = ".bbw-mj.json"
 #: Prefix of the staging folders a writer fills before renaming their files into place.
 STAGING = ".bbw-mj-staging-"
-#: Files each kind wrote before the marker existed (recognised and removed on overwrite).
+#: Files each kind writes (removed on overwrite with the marker's list; the only
+#: patterns are a compare's per-scenario plots).
 LEGACY = {
     "run": ("summary.json", "run.mcap", "run.mcap.partial", "report.html",
             "fig5_force_travel.png", "fig8_position.png", "fig9_velocity.png",
             "pressures_valve.png"),
-    "compare": ("compare.csv", "compare.md", "pedal_ratio.png", "linkage.png"),
+    "compare": ("compare.csv", "compare.md", "pedal_ratio.png", "linkage.png",
+                "tracking_*.png", "pressures_*.png"),
     "sweep": ("sweep.toml", "sweep.json", "results.csv"),
     "optimize": ("optimize.toml", "optimize.json", "history.csv", "best_testbed.toml"),
 }
@@ -179,7 +181,7 @@ def earlier_output(folder: Path) -> tuple[str, dict] | None:
     for kind, names in _SIGNATURE.items():
         if any((folder / n).is_file() for n in names):
             return kind, {"kind": kind, "state": "unknown (no marker)",
-                          "files": [n for n in LEGACY[kind] if (folder / n).exists()]}
+                          "files": _expand(folder, LEGACY[kind])}
     return None
 
 
@@ -190,10 +192,20 @@ def _own_file(folder: Path, name) -> Path | None:
     return folder / name
 
 
+def _expand(folder: Path, names) -> list[str]:
+    """The names of ``names`` (plain names, or patterns with ``*``) present in ``folder``."""
+    out = []
+    for n in names:
+        out += sorted(p.name for p in folder.glob(n)) if "*" in n else \
+            ([n] if (folder / n).exists() else [])
+    return out
+
+
 def remove_output(folder: Path, marker: dict) -> list[str]:
     """Remove the files an earlier output wrote (its marker's list and its kind's names)."""
     kind = marker.get("kind")
-    names = list(dict.fromkeys([*marker.get("files", []), *LEGACY.get(kind, ()), MARKER]))
+    listed = [n for n in marker.get("files", []) if isinstance(n, str) and "*" not in n]
+    names = list(dict.fromkeys([*listed, *_expand(folder, LEGACY.get(kind, ())), MARKER]))
     removed = []
     for name in names:
         p = _own_file(folder, name)
