@@ -274,11 +274,17 @@ def test_sigkill_midway_leaves_a_partial_run_marked_partial(earlier_run, tmp_pat
     capsys.readouterr()
     assert main(["inspect", str(folder / "run.mcap")]) == 2
     assert "run.mcap.partial beside it holds a partial run" in one_line(capsys.readouterr().err)
-    # the next run is refused without --overwrite (and takes over the dead writer's lock)
+    # the next run is refused without --overwrite; with it, it takes over the dead
+    # writer's lock and replaces the partial run
     r = cli("run", "--duration", "0.02", "--no-plots", "--quiet", "--out", str(folder))
-    assert r.returncode == 2 and "holds an earlier run output (state: partial)" in r.stderr
-    assert "taking over the stale lock" in r.stderr
-    assert (folder / "run.mcap.partial").exists()
+    assert r.returncode == 2
+    assert "holds an earlier run output (state: partial)" in one_line(r.stderr)
+    assert (folder / "run.mcap.partial").exists() and (folder / LOCK).exists()
+    r = cli("run", "--overwrite", "--duration", "0.02", "--no-plots", "--quiet", "--out",
+            str(folder))
+    assert r.returncode == 0, r.stderr
+    assert f"taking over the stale lock {folder / LOCK} (PID {p.pid}" in r.stderr
+    assert {q.name for q in folder.iterdir()} == {"run.mcap", "summary.json", MARKER}
 
 
 # -- how a run ends ------------------------------------------------------------------------
@@ -349,6 +355,58 @@ def test_diverged_run_exits_2_with_the_summary_saying_so(tmp_path, capsys, monke
     assert summary["status"] == "diverged" and summary["log"] == str(out / "run.mcap")
     assert read_log(out / "run.mcap").status == "diverged"
     assert json.loads((out / MARKER).read_text())["state"] == "diverged"
+
+
+def test_sigterm_while_plotting_is_recorded_and_leaves_no_plots(tmp_path, reference_testbed,
+                                                                monkeypatch):
+    import bbw_mj.plots.review as review
+
+    def interrupted_plots(ch, profile, folder, **kw):
+        (Path(folder) / "fig5_force_travel.png").write_bytes(b"half a plot")
+        raise Interrupted(signal.SIGTERM)
+
+    monkeypatch.setattr(review, "review_plots", interrupted_plots)
+    folder = tmp_path / "p"
+    with pytest.raises(Interrupted):
+        execute(quick_spec(reference_testbed, 0.02), folder)
+    summary = json.loads((folder / "summary.json").read_text())
+    assert (summary["status"], summary["signal"]) == ("interrupted", "SIGTERM")
+    assert "while writing the plots" in summary["message"]
+    assert read_log(folder / "run.mcap").status == "ok"        # the simulation itself ended
+    assert {p.name for p in folder.iterdir()} == {"run.mcap", "summary.json", MARKER}
+
+
+def test_disk_full_while_plotting_names_the_folder(tmp_path, reference_testbed, monkeypatch):
+    import bbw_mj.plots.review as review
+
+    def full(ch, profile, folder, **kw):
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+    monkeypatch.setattr(review, "review_plots", full)
+    folder = tmp_path / "p"
+    with pytest.raises(OutputIOError, match=f"^cannot write the plots into {folder}: No space"):
+        execute(quick_spec(reference_testbed, 0.02), folder)
+    assert json.loads((folder / "summary.json").read_text())["status"] == "error"
+    assert {p.name for p in folder.iterdir()} == {"run.mcap", "summary.json", MARKER}
+
+
+def test_a_signal_while_the_finished_run_is_saved_is_held_and_reported(
+        tmp_path, reference_testbed, monkeypatch, capsys):
+    import bbw_mj.logs.atomic as atomic
+    real = atomic.write_atomic
+
+    def signalled(path, text):
+        if Path(path).name == "summary.json":
+            os.kill(os.getpid(), signal.SIGTERM)
+            time.sleep(0.01)
+        real(path, text)
+
+    monkeypatch.setattr(atomic, "write_atomic", signalled)
+    with signals_as_interrupts():
+        out = execute(quick_spec(reference_testbed, 0.02), tmp_path / "c", plots=False)
+    assert out.status == "ok"
+    assert json.loads((tmp_path / "c" / "summary.json").read_text())["status"] == "ok"
+    assert "SIGTERM arrived while the finished run was being saved" in capsys.readouterr().err
 
 
 # -- I/O faults ----------------------------------------------------------------------------

@@ -15,6 +15,12 @@ from pathlib import Path
 from bbw_mj.cli.common import add_controller_args, add_out_args, print_rows, show_progress
 
 
+def _preflight(args, kind: str, out) -> None:
+    """Refuse a busy or occupied --out before the work starts (bbw_mj.runs.outdir)."""
+    from bbw_mj.runs.outdir import preflight
+    preflight(out, kind, overwrite=args.overwrite)
+
+
 def _claim(args, kind: str, out):
     """The output folder of this command, claimed (bbw_mj.runs.outdir: lock, marker)."""
     from bbw_mj.runs.outdir import claim
@@ -77,6 +83,7 @@ def _point_text(fields, values: dict) -> str:
 
 
 def cmd_compare(args) -> int:
+    _preflight(args, "compare", args.out)
     from bbw_mj.feel.profile import load_feel_profile
     from bbw_mj.params.scenarios import load_scenario
     from bbw_mj.params.testbed import load_testbed
@@ -106,6 +113,7 @@ def cmd_sweep(args) -> int:
     from bbw_mj.studies.sweep.runner import run_sweep
     d = _definition(args)
     out = Path(args.out if args.out is not None else f"runs/sweep-{d.name}")
+    _preflight(args, "sweep", args.out if args.out is not None else out)
     with _claim(args, "sweep", args.out if args.out is not None else out) as folder:
         ex = _executor(args)
         try:
@@ -139,6 +147,7 @@ def cmd_optimize(args) -> int:
     from bbw_mj.studies.optimize import optimize
     d = _definition(args)
     out = Path(args.out if args.out is not None else f"runs/optimize-{d.name}")
+    _preflight(args, "optimize", args.out if args.out is not None else out)
     with _claim(args, "optimize", args.out if args.out is not None else out) as folder:
         ex = _executor(args)
         try:

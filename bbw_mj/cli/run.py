@@ -111,18 +111,20 @@ def _spec_from_args(args):
 
 def cmd_run(args) -> int:
     """Exit code 0 ok, 2 diverged/error, 130/143/129 on SIGINT/SIGTERM/SIGHUP."""
-    from bbw_mj.runs.endings import exit_code, signal_of, signals_as_interrupts
+    from bbw_mj.runs.outdir import preflight
     overwrite = args.overwrite or args.out is None
-    folder = Path(DEFAULT_OUT if args.out is None else args.out)
+    # a busy or occupied --out fails before the slow imports and the spec
+    folder = preflight(DEFAULT_OUT if args.out is None else args.out, "run", overwrite=overwrite)
+    from bbw_mj.runs.endings import exit_code, signal_of, signals_as_interrupts
     with signals_as_interrupts():
         try:
             return _cmd_run(args, folder, overwrite)
         except KeyboardInterrupt as err:
             import signal
             signum = signal_of(err)
-            summary = folder / "summary.json"
-            where = f"; {summary} records it" if str(args.out).strip() and summary.is_file() \
-                else ""
+            from bbw_mj.runs.outdir import read_summary
+            recorded = (read_summary(folder)[0] or {}).get("status") == "interrupted"
+            where = f"; {folder / 'summary.json'} records it" if recorded else ""
             print(f"bbw-mj run: interrupted by {signal.Signals(signum).name}{where}",
                   file=sys.stderr)
             return exit_code("interrupted", signum)
@@ -130,8 +132,6 @@ def cmd_run(args) -> int:
 
 def _cmd_run(args, folder, overwrite) -> int:
     from bbw_mj.runs.execute import execute
-    from bbw_mj.runs.outdir import check_out_arg
-    check_out_arg(DEFAULT_OUT if args.out is None else args.out)
     spec = _spec_from_args(args)
     progress = LoopProgress() if show_progress(args) else None
     out = execute(spec, folder, progress=progress, plots=not args.no_plots,

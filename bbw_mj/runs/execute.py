@@ -161,7 +161,7 @@ def _execute(spec, folder, progress, plots, argv, log_name) -> RunOutput:
                        "(the log is complete)")
             written = {}
         except OSError as err:
-            failure = io_error("write the plots into", staging or out, err)
+            failure = io_error("write the plots into", out, err)
             status, message, written = "error", str(failure), {}
     with signals_recorded() as late:     # the renames and the summary are not cut in half
         final_log = None

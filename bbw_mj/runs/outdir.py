@@ -132,6 +132,18 @@ def _create_lock(lock: Path, text: str) -> bool:
         tmp.unlink(missing_ok=True)
 
 
+def _refuse_live_owner(folder: Path, lock: Path, owner: dict) -> None:
+    """Raise :class:`FolderBusy` when the lock's owner runs (or may run: another host)."""
+    pid, host = owner.get("pid"), owner.get("host")
+    here = host == socket.gethostname()
+    if isinstance(pid, int) and (not here or _pid_alive(pid)):
+        where = "this host" if here else f"host {host}"
+        raise FolderBusy(f"{folder} is in use by PID {pid} on {where} "
+                         f"({owner.get('command', 'bbw-mj')}, since "
+                         f"{owner.get('started', '?')}); wait for it or choose another "
+                         f"--out (lock: {lock})")
+
+
 def acquire_lock(folder: Path, command: str) -> Path:
     """Take ``folder``'s lock; raise :class:`FolderBusy` when a live process holds it."""
     lock = folder / LOCK
@@ -152,14 +164,8 @@ def acquire_lock(folder: Path, command: str) -> Path:
                 time.sleep(0.05)
                 continue
             owner = {}
+        _refuse_live_owner(folder, lock, owner)
         pid, host = owner.get("pid"), owner.get("host")
-        here = host == socket.gethostname()
-        if isinstance(pid, int) and (not here or _pid_alive(pid)):
-            where = "this host" if here else f"host {host}"
-            raise FolderBusy(f"{folder} is in use by PID {pid} on {where} "
-                             f"({owner.get('command', 'bbw-mj')}, since "
-                             f"{owner.get('started', '?')}); wait for it or choose another "
-                             f"--out (lock: {lock})")
         print(f"bbw-mj: taking over the stale lock {lock} (PID {pid} on {host or '?'} "
               "is not running)", file=sys.stderr)
         stale = lock.with_name(f"{lock.name}.stale.{os.getpid()}")
@@ -308,6 +314,34 @@ def check_out_arg(out) -> Path:
     return Path(out)
 
 
+def _refuse_earlier(folder: Path, kind: str, overwrite: bool):
+    """The earlier output to remove (None: none, or one this kind resumes); raises
+    :class:`OutputFolderError` when there is one and not ``overwrite``."""
+    found = earlier_output(folder)
+    if found is None or (found[0] == kind and kind in RESUMABLE):
+        return None
+    if not overwrite:
+        raise OutputFolderError(
+            f"{folder} holds an earlier {found[0]} output (state: {found[1].get('state', '?')}); "
+            "pass --overwrite to replace it or choose another --out")
+    return found
+
+
+def preflight(out, kind: str, *, overwrite: bool = False) -> Path:
+    """Check ``out`` before the work starts, changing nothing: an empty --out, a file, a
+    live lock or (without ``overwrite``) an earlier output fail at once.  :func:`claim`
+    checks again, atomically."""
+    folder = check_out_arg(out)
+    if folder.exists() and not folder.is_dir():
+        raise OutputFolderError(f"--out {folder} is a file, not a folder")
+    if folder.is_dir():
+        owner = _read_json(folder / LOCK)
+        if owner is not None:
+            _refuse_live_owner(folder, folder / LOCK, owner)
+        _refuse_earlier(folder, kind, overwrite)
+    return folder
+
+
 @contextlib.contextmanager
 def claim(out, kind: str, *, overwrite: bool = False, command: str = "bbw-mj"):
     """Claim ``out`` for an output of ``kind``; yield an :class:`OutputFolder`.
@@ -327,22 +361,15 @@ def claim(out, kind: str, *, overwrite: bool = False, command: str = "bbw-mj"):
         raise io_error("create the output folder", folder, err) from None
     lock = acquire_lock(folder, command)
     try:
-        found = earlier_output(folder)
+        found = _refuse_earlier(folder, kind, overwrite)
         if found is not None:
-            old_kind, marker = found
-            resume = old_kind == kind and kind in RESUMABLE
-            if not resume:
-                if not overwrite:
-                    state = marker.get("state", "?")
-                    raise OutputFolderError(
-                        f"{folder} holds an earlier {old_kind} output (state: {state}); "
-                        "pass --overwrite to replace it or choose another --out")
-                removed = remove_output(folder, marker)
-                print(f"bbw-mj: --overwrite: removed the earlier {old_kind} output's "
-                      f"{len(removed)} files from {folder}", file=sys.stderr)
+            removed = remove_output(folder, found[1])
+            print(f"bbw-mj: --overwrite: removed the earlier {found[0]} output's "
+                  f"{len(removed)} files from {folder}", file=sys.stderr)
+        previous = earlier_output(folder)
         of = OutputFolder(folder, kind, lock, command)
-        if found is not None and found[0] == kind and kind in RESUMABLE:
-            of.files = [n for n in found[1].get("files", []) if isinstance(n, str)]
+        if previous is not None and previous[0] == kind:            # a resumed output
+            of.files = [n for n in previous[1].get("files", []) if isinstance(n, str)]
         of._write_marker()
         yield of
     finally:
