@@ -214,21 +214,48 @@ def test_concurrent_writers_one_fails_at_once_the_other_log_is_valid(tmp_path):
     assert summary["status"] == "interrupted" and summary["signal"] == "SIGTERM"
 
 
-def test_lock_of_a_live_process_or_another_host_is_respected(tmp_path):
+def test_lock_of_a_live_writer_or_another_host_is_respected(tmp_path):
+    folder = tmp_path / "f"
+    holder = subprocess.Popen(
+        [sys.executable, "-c", "import sys, time; from bbw_mj.runs.outdir import claim; "
+         "c = claim(sys.argv[1], 'run', command='holder'); c.__enter__(); "
+         "print('ready', flush=True); time.sleep(60)", str(folder)],
+        stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline().strip() == "ready"
+        for check in (lambda: claim(folder, "run").__enter__(),
+                      lambda: outdir.preflight(folder, "run")):
+            with pytest.raises(FolderBusy, match=f"in use by PID {holder.pid} on this host "
+                                                 r"\(holder, since "):
+                check()
+    finally:
+        holder.kill()
+        holder.wait()
+    # the kernel released the dead holder's lock: the next writer takes it over (and
+    # replaces the holder's partial output only with overwrite)
+    with pytest.raises(OutputFolderError, match="earlier run output .state: partial"):
+        claim(folder, "run").__enter__()
+    with claim(folder, "run", overwrite=True):
+        pass
+    other = tmp_path / "g"
+    other.mkdir()
+    (other / LOCK).write_text(json.dumps({"pid": 1, "host": "elsewhere.example",
+                                          "command": "bbw-mj run"}))
+    for check in (lambda: claim(other, "run").__enter__(), lambda: outdir.preflight(other, "run")):
+        with pytest.raises(FolderBusy, match="locked by PID 1 on host elsewhere.example"):
+            check()
+    assert json.loads((other / LOCK).read_text())["pid"] == 1                # left alone
+
+
+def test_a_lock_file_of_a_reused_pid_is_stale(tmp_path, capsys):
+    """A lock file nobody holds is stale even when its PID now names a live process."""
     folder = tmp_path / "f"
     folder.mkdir()
-    sleeper = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
-    try:
-        for pid, host in ((sleeper.pid, socket.gethostname()), (1, "elsewhere.example")):
-            (folder / LOCK).write_text(json.dumps({"pid": pid, "host": host,
-                                                   "command": "bbw-mj run"}))
-            with pytest.raises(FolderBusy, match=f"in use by PID {pid}"):
-                with claim(folder, "run"):
-                    pass
-            assert json.loads((folder / LOCK).read_text())["pid"] == pid   # left alone
-    finally:
-        sleeper.kill()
-        sleeper.wait()
+    (folder / LOCK).write_text(json.dumps({"pid": os.getppid(), "host": socket.gethostname()}))
+    with claim(folder, "run"):
+        assert json.loads((folder / LOCK).read_text())["pid"] == os.getpid()
+    assert f"taking over the stale lock {folder / LOCK} (PID {os.getppid()}" in \
+        capsys.readouterr().err
 
 
 def test_stale_lock_of_a_dead_pid_is_taken_over(tmp_path, reference_testbed, capsys):
@@ -545,7 +572,47 @@ def test_os_errors_opening_the_log_give_one_line_and_exit_2(tmp_path, monkeypatc
     assert json.loads((out / "summary.json").read_text())["status"] == "error"
 
 
+def test_compare_on_a_full_disk_gives_one_line_and_a_partial_marker(tmp_path, monkeypatch,
+                                                                    capsys):
+    import bbw_mj.studies.compare as compare
+    out = tmp_path / "c"
+
+    def full(labels, testbeds, path):
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(path))
+
+    monkeypatch.setattr(compare, "plot_linkages", full)
+    args = ["compare", "reference", "reference", "--kinematics-only", "--out", str(out)]
+    assert main(args) == 2
+    assert one_line(capsys.readouterr().err) == (
+        f"bbw-mj compare: error: cannot write the compare output {out / 'linkage.png'}: "
+        "No space left on device")
+    assert json.loads((out / MARKER).read_text())["state"] == "partial"
+    monkeypatch.undo()
+    assert main(args) == 2
+    assert "holds an earlier compare output (state: partial)" in capsys.readouterr().err
+    assert main([*args, "--overwrite"]) == 0
+    marker = json.loads((out / MARKER).read_text())
+    assert marker["state"] == "complete" and "linkage.png" in marker["files"]
+    assert {p.name for p in out.iterdir()} == {*marker["files"], MARKER}
+
+
 # -- readers and damaged summaries ---------------------------------------------------------
+
+@pytest.mark.parametrize("size", [8, 20, 9000])
+def test_readers_of_a_partial_run_without_samples_give_one_line(earlier_run, tmp_path, capsys,
+                                                               size):
+    """A run killed before its first chunk: the log holds the header (and maybe the
+    attachments) only; inspect shows it, export/plot/report say what is missing."""
+    partial = tmp_path / "run.mcap.partial"
+    partial.write_bytes((earlier_run / "run.mcap").read_bytes()[:size])
+    assert main(["inspect", str(partial)]) == 0
+    assert "status: unfinished" in capsys.readouterr().out
+    for cmd in (["export", str(partial), "--csv", str(tmp_path / "x.csv")],
+                ["plot", str(partial)], ["report", str(partial)]):
+        assert main(cmd) == 2, cmd
+        assert "partial run without samples" in one_line(capsys.readouterr().err), cmd
+    assert not (tmp_path / "x.csv").exists() and not (tmp_path / "report.html").exists()
+
 
 @settings(max_examples=60, deadline=None)
 @given(st.one_of(st.binary(max_size=40), st.text(max_size=40).map(str.encode),

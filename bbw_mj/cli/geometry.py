@@ -8,6 +8,7 @@ line (exit 2).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import sys
 from pathlib import Path
@@ -21,11 +22,20 @@ def _preflight(args, kind: str, out) -> None:
     preflight(out, kind, overwrite=args.overwrite)
 
 
+@contextlib.contextmanager
 def _claim(args, kind: str, out):
-    """The output folder of this command, claimed (bbw_mj.runs.outdir: lock, marker)."""
-    from bbw_mj.runs.outdir import claim
-    return claim(out, kind, overwrite=args.overwrite,
-                 command=" ".join(["bbw-mj", *getattr(args, "argv", [args.command])]))
+    """The output folder of this command, claimed (bbw_mj.runs.outdir: lock, marker); an
+    OS error while writing it is one line naming the file (or the folder)."""
+    from bbw_mj.runs.outdir import OutputIOError, claim
+    with claim(out, kind, overwrite=args.overwrite,
+               command=" ".join(["bbw-mj", *getattr(args, "argv", [args.command])])) as folder:
+        try:
+            yield folder
+        except OutputIOError:
+            raise
+        except OSError as err:
+            raise OutputIOError(f"write the {kind} output", err.filename or folder.path,
+                                err) from None
 
 
 def _commit(folder, files: dict) -> None:

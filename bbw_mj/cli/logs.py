@@ -7,9 +7,11 @@ import sys
 from pathlib import Path
 
 
-def _read(args):
+def _read(args, need: str = ""):
     """The log of ``args.log``; a partial run's ``run.mcap.partial`` (a killed or failed
-    run, bbw_mj.runs.execute) is read in stream mode with a one-line note on stderr."""
+    run, bbw_mj.runs.execute) is read in stream mode with a one-line note on stderr.
+    ``need``: what the command needs ("samples", "samples and parameters"); a partial log
+    without them is a one-line error."""
     from bbw_mj.logs.mcap import LogError, read_log
     from bbw_mj.runs.outdir import is_partial_log
     path = Path(args.log)
@@ -19,6 +21,10 @@ def _read(args):
                        "run (killed or failed while writing): give that")
     log = read_log(path, stream=getattr(args, "stream", False) or partial)
     if partial:
+        if need and ("time" not in log.channels() or
+                     ("parameters" in need and "params.toml" not in log.attachments)):
+            raise LogError(f"{path}: partial run without {need} (it ended before its first "
+                           "chunk was written)")
         print(f"{path}: partial run (its writer was killed or failed): read up to its last "
               "complete chunk", file=sys.stderr)
     return log
@@ -80,7 +86,7 @@ def cmd_inspect(args) -> int:
 
 def cmd_export(args) -> int:
     from bbw_mj.logs.tables import write_export_csv
-    ch = _read(args).channels()
+    ch = _read(args, "samples").channels()
     rows = write_export_csv(ch, args.csv, source=str(args.log))
     print(f"wrote {args.csv} ({rows} rows)")
     return 0
@@ -91,7 +97,7 @@ def cmd_plot(args) -> int:
 
     from bbw_mj.feel.profile import feel_profile_from_toml_table
     from bbw_mj.plots.review import review_plots
-    log = _read(args)
+    log = _read(args, "samples and parameters")
     params = tomllib.loads(log.params_toml)
     profile = feel_profile_from_toml_table(params["feel"])
     out = Path(args.out) if args.out else Path(args.log).parent
@@ -104,5 +110,6 @@ def cmd_plot(args) -> int:
 
 def cmd_report(args) -> int:
     from bbw_mj.runs.report import write_report
-    print(f"wrote {write_report(args.log, args.out, log=_read(args))}")
+    log = _read(args, "samples and parameters")
+    print(f"wrote {write_report(args.log, args.out, log=log)}")
     return 0

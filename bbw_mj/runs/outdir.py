@@ -4,9 +4,11 @@ Every command that writes an output folder (``run``, ``compare``, ``sweep``, ``o
 claims it with :func:`claim`:
 
 * ``--out ""`` is refused (it would mean the current folder, unnoticed);
-* a lock file ``.bbw-mj.lock`` (JSON: PID, host, command, start time) is created
-  atomically; a second writer fails at once (:class:`FolderBusy`, one line).  A lock
-  whose PID is dead on this host is stale: it is taken over, with a message;
+* the lock file ``.bbw-mj.lock`` (JSON: PID, host, command, start time) is held with
+  an exclusive ``flock`` for the whole command; a second writer fails at once
+  (:class:`FolderBusy`, one line).  A lock file no live process holds (its writer
+  died) is stale: it is taken over, with a message.  A lock file written on another
+  host is kept (its process cannot be checked from here);
 * the folder's marker ``.bbw-mj.json`` (kind, state, the files the tool wrote) tells
   what an earlier output is.  A folder holding another output (marker, or a
   ``summary.json``/``run.mcap`` of a run written before markers existed) is refused
@@ -23,7 +25,7 @@ system, I/O error) into one line naming the operation and the path.
 from __future__ import annotations
 
 import contextlib
-import errno
+import fcntl
 import json
 import os
 import shutil
@@ -82,18 +84,6 @@ def io_error(op: str, path, err: OSError) -> OutputIOError:
     return err if isinstance(err, OutputIOError) else OutputIOError(op, path, err)
 
 
-def _pid_alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    except (OverflowError, ValueError):
-        return False
-    return True
-
-
 def _read_json(path: Path) -> dict | None:
     """A small JSON file as a dict; None when missing, empty or not a JSON object."""
     try:
@@ -108,75 +98,119 @@ def _lock_text(command: str) -> str:
                        "started": time.strftime("%Y-%m-%dT%H:%M:%S%z")})
 
 
-def _create_lock(lock: Path, text: str) -> bool:
-    """Create ``lock`` holding ``text`` atomically (complete or absent); False if it exists."""
-    tmp = lock.with_name(f"{lock.name}.{os.getpid()}.tmp")
+def _owner_of(fd: int) -> dict | None:
+    """The JSON a lock file holds (None: empty or damaged)."""
     try:
-        with open(tmp, "w", encoding="utf-8") as fh:
-            fh.write(text)
+        value = json.loads(os.pread(fd, 4096, 0).decode("utf-8"))
+    except (OSError, ValueError, UnicodeDecodeError):
+        return None
+    return value if isinstance(value, dict) else None
+
+
+def _busy(folder: Path, lock: Path, owner: dict | None) -> FolderBusy:
+    owner = owner or {}
+    host = owner.get("host")
+    where = "this host" if host == socket.gethostname() else f"host {host}"
+    return FolderBusy(f"{folder} is in use by PID {owner.get('pid', '?')} on {where} "
+                      f"({owner.get('command', 'bbw-mj')}, since {owner.get('started', '?')}); "
+                      f"wait for it or choose another --out (lock: {lock})")
+
+
+def _other_host(folder: Path, lock: Path, owner: dict | None) -> FolderBusy | None:
+    """A lock written on another host (its process cannot be checked from here) is kept."""
+    host = (owner or {}).get("host")
+    if owner and owner.get("pid") is not None and host != socket.gethostname():
+        return FolderBusy(f"{folder} is locked by PID {owner.get('pid')} on host {host} "
+                          f"({owner.get('command', 'bbw-mj')}); if that host runs no bbw-mj "
+                          f"into it, delete {lock}")
+    return None
+
+
+class Lock:
+    """An exclusive ``flock`` on ``folder/.bbw-mj.lock``, held while the file is open: the
+    kernel releases it when its process dies, so a lock file left by a dead process is
+    stale however its PID was reused.  The file holds the owner's JSON for messages."""
+
+    def __init__(self, path: Path, fd: int):
+        self.path, self.fd = path, fd
+
+    def release(self) -> None:
+        if self.fd is None:
+            return
         try:
-            os.link(tmp, lock)
-        except FileExistsError:
-            return False
-        except OSError as err:           # no hard links here: exclusive create instead
-            if err.errno not in (errno.EPERM, errno.ENOTSUP, errno.EOPNOTSUPP, errno.EXDEV):
-                raise
-            try:
-                fd = os.open(lock, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
-            except FileExistsError:
-                return False
-            with os.fdopen(fd, "w", encoding="utf-8") as fh:
-                fh.write(text)
-        return True
-    finally:
-        tmp.unlink(missing_ok=True)
+            if os.stat(self.path).st_ino == os.fstat(self.fd).st_ino:
+                self.path.unlink()
+        except FileNotFoundError:
+            pass
+        finally:
+            os.close(self.fd)
+            self.fd = None
 
 
-def _refuse_live_owner(folder: Path, lock: Path, owner: dict) -> None:
-    """Raise :class:`FolderBusy` when the lock's owner runs (or may run: another host)."""
-    pid, host = owner.get("pid"), owner.get("host")
-    here = host == socket.gethostname()
-    if isinstance(pid, int) and (not here or _pid_alive(pid)):
-        where = "this host" if here else f"host {host}"
-        raise FolderBusy(f"{folder} is in use by PID {pid} on {where} "
-                         f"({owner.get('command', 'bbw-mj')}, since "
-                         f"{owner.get('started', '?')}); wait for it or choose another "
-                         f"--out (lock: {lock})")
-
-
-def acquire_lock(folder: Path, command: str) -> Path:
-    """Take ``folder``'s lock; raise :class:`FolderBusy` when a live process holds it."""
+def acquire_lock(folder: Path, command: str) -> Lock:
+    """Take ``folder``'s lock; raise :class:`FolderBusy` when another process holds it
+    (or a lock of another host is there); a stale lock is taken over, with a message."""
     lock = folder / LOCK
-    text = _lock_text(command)
-    for _ in range(20):
+    for _ in range(50):
         try:
-            if _create_lock(lock, text):
-                return lock
+            fd = os.open(lock, os.O_RDWR | os.O_CREAT, 0o644)
         except OSError as err:
             raise io_error("create the lock file", lock, err) from None
-        owner = _read_json(lock)
-        if owner is None:                # being written by its owner, or damaged
-            try:
-                age = time.time() - lock.stat().st_mtime
-            except FileNotFoundError:
-                continue
-            if age < 5.0:
-                time.sleep(0.05)
-                continue
-            owner = {}
-        _refuse_live_owner(folder, lock, owner)
-        pid, host = owner.get("pid"), owner.get("host")
-        print(f"bbw-mj: taking over the stale lock {lock} (PID {pid} on {host or '?'} "
-              "is not running)", file=sys.stderr)
-        stale = lock.with_name(f"{lock.name}.stale.{os.getpid()}")
         try:
-            os.replace(lock, stale)
-            stale.unlink(missing_ok=True)
-        except FileNotFoundError:
-            pass                         # another writer took it over first: try again
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            owner = _owner_of(fd)
+            os.close(fd)
+            raise _busy(folder, lock, owner) from None
         except OSError as err:
-            raise io_error("remove the stale lock file", lock, err) from None
+            os.close(fd)
+            raise io_error("lock", lock, err) from None
+        try:
+            same = os.stat(lock).st_ino == os.fstat(fd).st_ino
+        except FileNotFoundError:
+            same = False
+        if not same:                     # released and removed meanwhile: lock the new file
+            os.close(fd)
+            continue
+        owner = _owner_of(fd)
+        refused = _other_host(folder, lock, owner)
+        if refused is not None:
+            os.close(fd)
+            raise refused
+        if owner and owner.get("pid") not in (None, os.getpid()):
+            print(f"bbw-mj: taking over the stale lock {lock} (PID {owner.get('pid')} on "
+                  f"{owner.get('host', '?')} is not running)", file=sys.stderr)
+        try:
+            text = _lock_text(command).encode()
+            os.ftruncate(fd, 0)
+            os.pwrite(fd, text, 0)
+        except OSError as err:
+            os.close(fd)
+            raise io_error("write the lock file", lock, err) from None
+        return Lock(lock, fd)
     raise FolderBusy(f"{folder}: could not take the lock {lock}")
+
+
+def check_lock(folder: Path) -> None:
+    """Raise :class:`FolderBusy` when ``folder``'s lock is held now (changes nothing)."""
+    lock = folder / LOCK
+    try:
+        fd = os.open(lock, os.O_RDONLY)
+    except FileNotFoundError:
+        return
+    except OSError as err:
+        raise io_error("read the lock file", lock, err) from None
+    try:
+        owner = _owner_of(fd)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise _busy(folder, lock, owner) from None
+        refused = _other_host(folder, lock, owner)
+        if refused is not None:
+            raise refused
+    finally:
+        os.close(fd)
 
 
 def earlier_output(folder: Path) -> tuple[str, dict] | None:
@@ -231,7 +265,7 @@ def remove_output(folder: Path, marker: dict) -> list[str]:
 class OutputFolder:
     """A claimed output folder: its lock, its marker and the files written so far."""
 
-    def __init__(self, path: Path, kind: str, lock: Path, command: str):
+    def __init__(self, path: Path, kind: str, lock: Lock, command: str):
         self.path, self.kind, self.lock, self.command = path, kind, lock, command
         self.files: list[str] = []
         self.state = "partial"
@@ -273,8 +307,7 @@ class OutputFolder:
         self._write_marker()
 
     def release(self) -> None:
-        with contextlib.suppress(FileNotFoundError):
-            self.lock.unlink()
+        self.lock.release()
 
 
 def is_partial_log(path) -> bool:
@@ -335,9 +368,7 @@ def preflight(out, kind: str, *, overwrite: bool = False) -> Path:
     if folder.exists() and not folder.is_dir():
         raise OutputFolderError(f"--out {folder} is a file, not a folder")
     if folder.is_dir():
-        owner = _read_json(folder / LOCK)
-        if owner is not None:
-            _refuse_live_owner(folder, folder / LOCK, owner)
+        check_lock(folder)
         _refuse_earlier(folder, kind, overwrite)
     return folder
 
@@ -373,5 +404,4 @@ def claim(out, kind: str, *, overwrite: bool = False, command: str = "bbw-mj"):
         of._write_marker()
         yield of
     finally:
-        with contextlib.suppress(FileNotFoundError):
-            lock.unlink()
+        lock.release()
