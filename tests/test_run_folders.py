@@ -343,6 +343,50 @@ def test_signals_finish_the_log_and_the_summary_truly(tmp_path, sig):
     assert not (out / LOCK).exists() and not (out / "run.mcap.partial").exists()
 
 
+def test_an_ignored_sighup_stays_ignored(tmp_path):
+    """``nohup bbw-mj run``: SIGHUP is ignored when the run starts, and stays so."""
+    out = tmp_path / "n"
+    p = cli_background("run", "--duration", "1", "--no-plots", "--quiet", "--out", str(out),
+                       preexec_fn=lambda: signal.signal(signal.SIGHUP, signal.SIG_IGN))
+    try:
+        wait_until(grown(out / "run.mcap.partial", 60_000), p, what="first chunk")
+        p.send_signal(signal.SIGHUP)
+        _, err = p.communicate(timeout=120)
+    finally:
+        if p.poll() is None:
+            p.kill()
+    assert p.returncode == 0, err
+    assert json.loads((out / "summary.json").read_text())["status"] == "ok"
+
+
+def test_overwrite_stopped_while_removing_leaves_a_partial_marker(earlier_run, tmp_path,
+                                                                  monkeypatch):
+    """A writer stopped between the removals: the marker says partial and lists the
+    earlier files still there, which the next --overwrite removes."""
+    folder = copy_run(earlier_run, tmp_path / "r")
+    real_unlink = Path.unlink
+    calls = []
+
+    def unlink_then_stop(self, *a, **kw):
+        calls.append(self.name)
+        if len(calls) == 3:
+            raise Interrupted(signal.SIGTERM)
+        return real_unlink(self, *a, **kw)
+
+    monkeypatch.setattr(Path, "unlink", unlink_then_stop)
+    with pytest.raises(Interrupted):
+        with claim(folder, "run", overwrite=True):
+            pass
+    monkeypatch.undo()
+    marker = json.loads((folder / MARKER).read_text())
+    assert marker["state"] == "partial"
+    left = {p.name for p in folder.iterdir()} - {MARKER, LOCK}
+    assert left and left <= set(marker["files"])
+    with claim(folder, "run", overwrite=True) as f:
+        f.commit()
+    assert {p.name for p in folder.iterdir()} == {MARKER}
+
+
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM, signal.SIGHUP])
 def test_a_signal_inside_a_chunk_write_is_held_to_its_end(sig):
     from bbw_mj.loop.simulate import _interrupts_deferred

@@ -49,11 +49,14 @@ def _raise(signum, frame):
 
 @contextlib.contextmanager
 def signals_as_interrupts():
-    """Inside the block, SIGINT/SIGTERM/SIGHUP raise :class:`Interrupted` (main thread only)."""
+    """Inside the block, SIGINT/SIGTERM/SIGHUP raise :class:`Interrupted` (main thread only;
+    a signal ignored when the block starts stays ignored)."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
-    previous = {s: signal.signal(s, _raise) for s in RUN_SIGNALS}
+    # an ignored signal stays ignored (``nohup`` ignores SIGHUP, ``cmd &`` SIGINT)
+    previous = {s: signal.signal(s, _raise) for s in RUN_SIGNALS
+                if signal.getsignal(s) != signal.SIG_IGN}
     try:
         yield
     finally:
@@ -69,7 +72,8 @@ def signals_recorded():
     if threading.current_thread() is not threading.main_thread():
         yield caught
         return
-    previous = {s: signal.signal(s, lambda n, frame: caught.append(n)) for s in RUN_SIGNALS}
+    previous = {s: signal.signal(s, lambda n, frame: caught.append(n)) for s in RUN_SIGNALS
+                if signal.getsignal(s) != signal.SIG_IGN}
     try:
         yield caught
     finally:

@@ -236,16 +236,20 @@ def _expand(folder: Path, names) -> list[str]:
     """The names of ``names`` (plain names, or patterns with ``*``) present in ``folder``."""
     out = []
     for n in names:
-        out += sorted(p.name for p in folder.glob(n)) if "*" in n else \
-            ([n] if (folder / n).exists() else [])
-    return out
+        if _own_file(folder, n) is None:                   # not a plain name: never
+            continue
+        out += sorted(p.name for p in folder.glob(n) if p.is_file()) if "*" in n else \
+            ([n] if (folder / n).is_file() or (folder / n).is_symlink() else [])
+    return list(dict.fromkeys(out))
 
 
-def remove_output(folder: Path, marker: dict) -> list[str]:
-    """Remove the files an earlier output wrote (its marker's list and its kind's names)."""
+def remove_output(folder: Path, marker: dict, keep_marker: bool = False) -> list[str]:
+    """Remove the files an earlier output wrote (its marker's list and its kind's names;
+    the marker itself unless ``keep_marker``)."""
     kind = marker.get("kind")
     listed = [n for n in marker.get("files", []) if isinstance(n, str) and "*" not in n]
-    names = list(dict.fromkeys([*listed, *_expand(folder, LEGACY.get(kind, ())), MARKER]))
+    names = list(dict.fromkeys([*listed, *_expand(folder, LEGACY.get(kind, ())),
+                                *([] if keep_marker else [MARKER])]))
     removed = []
     for name in names:
         p = _own_file(folder, name)
@@ -393,13 +397,19 @@ def claim(out, kind: str, *, overwrite: bool = False, command: str = "bbw-mj"):
     lock = acquire_lock(folder, command)
     try:
         found = _refuse_earlier(folder, kind, overwrite)
+        of = OutputFolder(folder, kind, lock, command)
         if found is not None:
-            removed = remove_output(folder, found[1])
+            # first the marker says partial and lists what is left of the earlier output,
+            # so a writer stopped while removing leaves a folder that says so
+            of.files = [n for n in _expand(folder, [*found[1].get("files", []),
+                                                    *LEGACY[found[0]]]) if n != MARKER]
+            of._write_marker()
+            removed = remove_output(folder, {**found[1], "files": of.files}, keep_marker=True)
             print(f"bbw-mj: --overwrite: removed the earlier {found[0]} output's "
                   f"{len(removed)} files from {folder}", file=sys.stderr)
+            of.files = []
         previous = earlier_output(folder)
-        of = OutputFolder(folder, kind, lock, command)
-        if previous is not None and previous[0] == kind:            # a resumed output
+        if previous is not None and previous[0] == kind and kind in RESUMABLE:
             of.files = [n for n in previous[1].get("files", []) if isinstance(n, str)]
         of._write_marker()
         yield of
