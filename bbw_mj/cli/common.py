@@ -43,3 +43,12 @@ def control_period(rate_hz: float) -> float:
 def show_progress(args) -> bool:
     """A progress bar only on an interactive terminal and without --quiet."""
     return sys.stderr.isatty() and not args.quiet
+
+
+def add_out_args(p: argparse.ArgumentParser, default: str | None, help: str) -> None:
+    """--out DIR and --overwrite (bbw_mj.runs.outdir: a folder holding another output is
+    refused unless --overwrite, which removes that output's files first)."""
+    p.add_argument("--out", default=default, metavar="DIR", help=help)
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace an earlier output in --out (only the files bbw-mj wrote "
+                        "there are removed)")
