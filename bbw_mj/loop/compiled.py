@@ -4,13 +4,24 @@
 in compiled code: for each sample it reads the rig (pedal angle, pressures, the
 strain gauge), runs the sensor models, the reference generator (eq. 1, the
 state-variable filter, the kinematics), the controller (feedback linearization,
-PI or the open-loop player), writes the sample's channels (in
+PI, the open-loop player, or a user's :class:`controllers.base.CompiledController`),
+writes the sample's channels (in
 :data:`bbw_mj.loop.channels.CHANNELS` order) and the controller's terms into
 the chunk's buffers, updates the online metrics, pushes the pad and steps
 MuJoCo's C ``mj_step`` through the period (sensors computed in its last step
 only), then checks the state.  Every block is the same compiled function the
 Python classes call (:mod:`bbw_mj.jit`), on the arrays those classes own, so the
 two paths give the same bits.  No Python runs inside a chunk; the GIL is released.
+
+The built-in controllers are called directly (inlined by LLVM).  A user's compiled
+controller reaches the loop as two first-class function arguments
+(``numba.types.FunctionType`` of :data:`controllers.base.RESET_SIGNATURE` and
+:data:`~controllers.base.UPDATE_SIGNATURE`), called through their addresses: one
+specialization of :func:`run_samples` serves every such controller and is cached
+on disk like the built-ins' (its cache key holds the signature, not the
+function), and the user's functions are compiled (and cached, with
+``cache=True``) on their own.  The built-ins' calls pass ``None`` there, and
+numba prunes the user branch from their specialization.
 """
 
 from __future__ import annotations
@@ -20,6 +31,7 @@ import math
 import mujoco
 import numba
 import numpy as np
+from numba.core import types
 
 from bbw_mj.feel.reference import reference_step
 from bbw_mj.jit import jit
@@ -29,6 +41,7 @@ from bbw_mj.params.scenarios import scenario_force
 from bbw_mj.rig.accessor import STATE_OK, gap_between, push_pad, seal_friction_force, state_code
 from bbw_mj.rig.native import as_pointer, call_model_data
 from bbw_mj.rig.sensors import sensor_sample
+from controllers.base import RESET_SIGNATURE, UPDATE_SIGNATURE, CompiledController
 from controllers.feedback_linearization import fl_reset, fl_update
 from controllers.open_loop import open_loop_reset, open_loop_update
 from controllers.pid import pid_reset, pid_update
@@ -79,8 +92,11 @@ _WRITTEN = (
 if sorted(_WRITTEN) != list(range(len(COLUMN))):
     raise ImportError("the compiled loop does not write every channel of CHANNELS once")
 
-#: Controller kinds of the compiled loop.
-FEEDBACK_LINEARIZATION, PID, OPEN_LOOP = 0, 1, 2
+#: Controller kinds of the compiled loop (USER: a CompiledController's functions).
+FEEDBACK_LINEARIZATION, PID, OPEN_LOOP, USER = 0, 1, 2, 3
+#: numba types of the user controller's function arguments of :func:`run_samples`.
+USER_RESET_TYPE = types.FunctionType(RESET_SIGNATURE)
+USER_UPDATE_TYPE = types.FunctionType(UPDATE_SIGNATURE)
 
 #: Slots of the ``ints`` argument (indices into MjData arrays and flags).
 (I_SUBSTEPS, I_PEDAL_QPOS, I_PISTON_QPOS, I_PISTON_DOF, I_ACT, I_GAUGE, I_ACTUATOR, I_PAD_BODY,
@@ -111,11 +127,12 @@ def run_samples(k0, k1, n_samples, ints, floats, addresses, warnings, efc,
                 plant_state, scenario, sensor_params, sensor_state, rng,
                 feel_params, feel_state, svf_params, svf_state, kin_params,
                 ctrl_params, ctrl_state, ctrl_out, metrics_params, metrics_feel, metrics_state,
-                rows, terms):
+                rows, terms, user_reset, user_update):
     """Samples k0 … k1 − 1 of a run of ``n_samples``; returns (outcome, k, code).
 
     ``rows[k − k0]`` gets the sample's channels, ``terms[k − k0]`` the controller's
-    terms (when I_RECORD_TERMS).  outcome CHUNK_DONE: k1 reached, RUN_DONE: the last
+    terms (when I_RECORD_TERMS).  ``user_reset`` / ``user_update``: None (the built-in
+    of I_CONTROLLER runs) or a CompiledController's functions (on ``ctrl_*``).  outcome CHUNK_DONE: k1 reached, RUN_DONE: the last
     sample recorded, DIVERGED: the state check after sample k's steps failed with
     :func:`bbw_mj.rig.accessor.state_code` ``code``, BAD_COMMAND: the controller's
     command at sample k is not finite, BAD_FORCE: the measured pad force at k is
@@ -145,22 +162,28 @@ def run_samples(k0, k1, n_samples, ints, floats, addresses, warnings, efc,
             return BAD_FORCE, k, 0
         s, sdot, x0, x1, x2, x3, r0, r1, r2d, r3, phase = reference_step(
             feel_params, feel_state, svf_params, svf_state, kin_params, T, floats[F_INV_R2], mF)
-        if kind == FEEDBACK_LINEARIZATION:
-            if k == 0:
-                fl_reset(ctrl_params, ctrl_state, mt, mphi, mp1, mp2, mF, r0, r1, r2d, r3)
-            valve, U = fl_update(ctrl_params, ctrl_state, ctrl_out, mt, mphi, mp1, mp2, mF,
-                                 r0, r1, r2d, r3)
-        elif kind == PID:
-            if k == 0:
-                pid_reset(ctrl_params, ctrl_state, mt, mphi, mp1, mp2, mF, r0, r1, r2d, r3)
-            valve, U = pid_update(ctrl_params, ctrl_state, ctrl_out, mt, mphi, mp1, mp2, mF,
-                                  r0, r1, r2d, r3)
+        if user_update is None:              # numba keeps one of the branches
+            if kind == FEEDBACK_LINEARIZATION:
+                if k == 0:
+                    fl_reset(ctrl_params, ctrl_state, mt, mphi, mp1, mp2, mF, r0, r1, r2d, r3)
+                valve, U = fl_update(ctrl_params, ctrl_state, ctrl_out, mt, mphi, mp1, mp2, mF,
+                                     r0, r1, r2d, r3)
+            elif kind == PID:
+                if k == 0:
+                    pid_reset(ctrl_params, ctrl_state, mt, mphi, mp1, mp2, mF, r0, r1, r2d, r3)
+                valve, U = pid_update(ctrl_params, ctrl_state, ctrl_out, mt, mphi, mp1, mp2,
+                                      mF, r0, r1, r2d, r3)
+            else:
+                if k == 0:
+                    open_loop_reset(ctrl_params, ctrl_state, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
+                                    0.0, 0.0)
+                valve, U = open_loop_update(ctrl_params, ctrl_state, ctrl_out, 0.0, 0.0, 0.0,
+                                            0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
         else:
             if k == 0:
-                open_loop_reset(ctrl_params, ctrl_state, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
-                                0.0)
-            valve, U = open_loop_update(ctrl_params, ctrl_state, ctrl_out, 0.0, 0.0, 0.0, 0.0,
-                                        0.0, 0.0, 0.0, 0.0, 0.0)
+                user_reset(ctrl_params, ctrl_state, mt, mphi, mp1, mp2, mF, r0, r1, r2d, r3)
+            valve, U = user_update(ctrl_params, ctrl_state, ctrl_out, mt, mphi, mp1, mp2, mF,
+                                   r0, r1, r2d, r3)
         if not math.isfinite(valve):
             rows[k - k0, C_VALVE_COMMAND] = valve
             return BAD_COMMAND, k, 0
@@ -232,15 +255,18 @@ def run_samples(k0, k1, n_samples, ints, floats, addresses, warnings, efc,
 class CompiledLoop:
     """The arguments of :func:`run_samples` for one run, gathered from the Python blocks.
 
-    :meth:`of` returns None where a block has no compiled form (a user controller,
-    duck-typed kinematics, the Python hydraulic callbacks): the loop then runs in
-    Python, the same equations, slower.
+    :meth:`of` returns None where a block has no compiled form (a controller that is
+    neither a built-in nor a :class:`~controllers.base.CompiledController`, duck-typed
+    kinematics, the Python hydraulic callbacks): the loop then runs in Python, the
+    same equations, slower.
     """
 
-    def __init__(self, args: tuple, controller, n_terms: int):
+    def __init__(self, args: tuple, controller, n_terms: int, user_functions=None):
         self._args = args
         self.controller = controller
         self.n_terms = n_terms
+        self._user = user_functions      #: (reset, update) of a CompiledController, or None
+        self._entry = None               #: run_samples' specialization for them
 
     @classmethod
     def of(cls, *, model, data, rig, plant, controller, refgen, sensors, sensor_config,
@@ -255,9 +281,12 @@ class CompiledLoop:
                  OpenLoopValve: OPEN_LOOP}
         kind = kinds.get(type(controller))
         plant_state = getattr(plant, "_native_state", None)
+        if kind is None and isinstance(controller, CompiledController):
+            kind = USER
         if (kind is None or plant_state is None or not isinstance(refgen.kin, LeverKinematics)
                 or getattr(controller, "params", None) is None):
             return None
+        user = controller.compiled_functions() if kind == USER else None
         idx = rig.index
         ints = np.zeros(N_INTS, dtype=np.int64)
         ints[I_SUBSTEPS] = timing.substeps
@@ -292,9 +321,17 @@ class CompiledLoop:
                 refgen.svf.state_array, refgen.kin.params_array,
                 controller.params, controller.state, np.zeros(n_terms),
                 metrics_sink.params, metrics_sink.feel, metrics_sink.state)
-        return cls(args, controller, n_terms)
+        return cls(args, controller, n_terms, user)
 
     def run(self, k0: int, k1: int, rows: np.ndarray, terms: np.ndarray):
         """Samples k0 … k1 − 1 into ``rows`` / ``terms``: (outcome, k, code) of
         :func:`run_samples`."""
-        return run_samples(k0, k1, *self._args, rows, terms)
+        if self._user is None:
+            return run_samples(k0, k1, *self._args, rows, terms, None, None)
+        if self._entry is None:
+            # numba types a compiled function passed from Python by its own identity
+            # (a specialization per function, never found in the cache by a new
+            # process); this one takes the signature's function type instead.
+            argtypes = tuple(numba.typeof(a) for a in (k0, k1, *self._args, rows, terms))
+            self._entry = run_samples.compile(argtypes + (USER_RESET_TYPE, USER_UPDATE_TYPE))
+        return self._entry(k0, k1, *self._args, rows, terms, *self._user)
