@@ -128,8 +128,9 @@ class CompiledController:
         fn = getattr(type(self), role)
         if not isinstance(fn, Dispatcher):
             raise ControllerSignatureError(
-                f"controller '{self.name}': {role} = {fn!r} is not a compiled function "
-                f"(decorate it with bbw_mj.jit.jit); expected {_EXPECTED[role]}")
+                f"controller '{self.name}': {role} = {getattr(fn, '__name__', fn)!r} is not a "
+                f"compiled function (decorate it with bbw_mj.jit.jit); expected "
+                f"{_EXPECTED[role]}")
         n_args = fn.py_func.__code__.co_argcount
         if n_args != len(signature.args):
             raise ControllerSignatureError(

@@ -36,8 +36,10 @@ EXAMPLE = ROOT / "examples" / "compiled_controller.py"
 
 
 def _load_example():
+    """examples/compiled_controller.py as the module ``compiled_controller_example`` (in
+    sys.modules: numba's cache rebuilds a compiled function's globals by module name)."""
     spec = importlib.util.spec_from_file_location("compiled_controller_example", EXAMPLE)
-    module = importlib.util.module_from_spec(spec)
+    module = sys.modules[spec.name] = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     return module
 
@@ -206,7 +208,7 @@ def test_a_second_process_loads_the_loop_and_the_controller_from_the_cache(refer
     code = f"""
 import importlib.util, sys
 spec = importlib.util.spec_from_file_location("compiled_controller_example", {str(EXAMPLE)!r})
-ex = importlib.util.module_from_spec(spec); spec.loader.exec_module(ex)
+ex = sys.modules[spec.name] = importlib.util.module_from_spec(spec); spec.loader.exec_module(ex)
 from bbw_mj import load_testbed, load_feel_profile, simulate
 from bbw_mj.loop.compiled import run_samples
 from bbw_mj.params.scenarios import BUILTIN
@@ -218,9 +220,10 @@ for fn in (run_samples, ex.pd_reset, ex.pd_update):
     print(fn.__name__, sum(fn.stats.cache_misses.values()), sum(fn.stats.cache_hits.values()))
 """
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                         cwd=ROOT, env={**os.environ, "PYTHONPATH": str(ROOT)}, timeout=300)
+                         cwd=ROOT, env={**os.environ, "PYTHONPATH": str(ROOT)}, timeout=300,
+                         check=False)
     assert out.returncode == 0, out.stderr
-    lines = dict((ln.split()[0], ln.split()[1:]) for ln in out.stdout.splitlines())
+    lines = {ln.split()[0]: ln.split()[1:] for ln in out.stdout.splitlines()}
     for name in ("run_samples", "pd_reset", "pd_update"):
         misses, hits = map(int, lines[name])
         assert misses == 0 and hits >= 1, (name, misses, hits)
