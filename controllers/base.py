@@ -27,7 +27,7 @@ from numba.core.dispatcher import Dispatcher
 from numba.core.errors import NumbaError
 
 from bbw_mj.errors import BbwError, ParameterError
-from bbw_mj.jit import jit
+from bbw_mj.jit import CacheImpl, InTreeCacheLocator, jit, sources_stamp
 from bbw_mj.signals import Command, Measurement, Reference
 
 
@@ -76,6 +76,36 @@ _EXPECTED = {
 _ANSI = re.compile(r"\x1b\[[0-9;]*m")
 
 
+def controller_jit(fn):
+    """``fn`` compiled as :func:`bbw_mj.jit.jit` does, for a compiled controller's law
+    written outside the package: its cache on disk is stamped by its own file and by
+    the package's sources (numba's own stamp is the file's alone, so a law that inlines
+    a package function, e.g. the kinematics, would keep a stale copy of it)."""
+    fn._bbw_controller_law = True
+    return jit(fn)
+
+
+class _ControllerLawCacheLocator(InTreeCacheLocator):
+    """numba's in-tree cache of a :func:`controller_jit` function: file and package stamp."""
+
+    _package: str | None = None
+
+    @classmethod
+    def from_function(cls, py_func, py_file):
+        if not getattr(py_func, "_bbw_controller_law", False):
+            return None
+        return super().from_function(py_func, py_file)
+
+    def get_source_stamp(self):
+        if _ControllerLawCacheLocator._package is None:
+            _ControllerLawCacheLocator._package = sources_stamp()
+        return super().get_source_stamp(), _ControllerLawCacheLocator._package
+
+
+if _ControllerLawCacheLocator not in CacheImpl._locator_classes:
+    CacheImpl._locator_classes.insert(0, _ControllerLawCacheLocator)
+
+
 class ControllerSignatureError(BbwError, TypeError):
     """A compiled controller's function does not compile for the expected signature."""
 
@@ -85,7 +115,8 @@ class CompiledController:
 
     A subclass sets the class attributes ``name``, ``term_names`` (the logged names
     of ``out``'s slots) and ``compiled_reset`` / ``compiled_update``: functions
-    decorated with :func:`bbw_mj.jit.jit` of :data:`RESET_SIGNATURE` and
+    decorated with :func:`controller_jit` (or :func:`bbw_mj.jit.jit`) of
+    :data:`RESET_SIGNATURE` and
     :data:`UPDATE_SIGNATURE` (the built-in controllers' signature), and calls
     ``super().__init__(period, params, state, model=…, config=…)``.  ``params``
     (read-only, SI) and ``state`` are copied to float64 arrays; the controller
@@ -129,8 +160,8 @@ class CompiledController:
         if not isinstance(fn, Dispatcher):
             raise ControllerSignatureError(
                 f"controller '{self.name}': {role} = {getattr(fn, '__name__', fn)!r} is not a "
-                f"compiled function (decorate it with bbw_mj.jit.jit); expected "
-                f"{_EXPECTED[role]}")
+                "compiled function (decorate it with controllers.base.controller_jit); "
+                f"expected {_EXPECTED[role]}")
         n_args = fn.py_func.__code__.co_argcount
         if n_args != len(signature.args):
             raise ControllerSignatureError(

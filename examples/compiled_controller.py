@@ -20,9 +20,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from bbw_mj.jit import jit
 from bbw_mj.physics.kinematics import LeverKinematics, kin_piston_position
-from controllers.base import CompiledController, saturate_compiled
+from controllers.base import CompiledController, controller_jit, saturate_compiled
 
 # -- the compiled law: slots of params (read-only) and state, the logged terms ----------
 P_PERIOD, P_KP, P_KD, P_KFF_EXTEND, P_KFF_RETRACT, P_KIN = range(6)   # kinematics from P_KIN
@@ -31,13 +30,13 @@ N_STATE = 1
 TERMS = ("s_hat", "v_hat", "error", "p_term", "d_term", "ff_term")
 
 
-@jit
+@controller_jit
 def pd_reset(params, state, t, phi, p1, p2, pad_force, s, v, a, j):
     """First sample: remember the measured piston position (no velocity yet)."""
     state[S_PREVIOUS] = kin_piston_position(params[P_KIN:], phi)
 
 
-@jit
+@controller_jit
 def pd_update(params, state, out, t, phi, p1, p2, pad_force, s, v, a, j):
     """One sample: (U saturated, U); ``out`` gets :data:`TERMS`."""
     s_hat = kin_piston_position(params[P_KIN:], phi)

@@ -23,7 +23,7 @@ from test_compiled_loop import _assert_same, _both
 
 from bbw_mj import RunSpec
 from bbw_mj.errors import ParameterError
-from bbw_mj.jit import jit
+from bbw_mj.jit import jit, sources_stamp
 from bbw_mj.loop.channels import CHANNELS
 from bbw_mj.loop.simulate import simulate
 from bbw_mj.params.scenarios import BUILTIN
@@ -139,7 +139,8 @@ def _controller(update, testbed):
 @pytest.mark.parametrize("update, says", [
     (_update_one_value, "No conversion from float64 to UniTuple(float64 x 2)"),
     (_update_two_args, "_update_two_args takes 2 arguments, expected 12"),
-    (staticmethod(_plain_update), "is not a compiled function (decorate it with bbw_mj.jit.jit)"),
+    (staticmethod(_plain_update),
+     "is not a compiled function (decorate it with controllers.base.controller_jit)"),
 ])
 @pytest.mark.parametrize("compiled", [True, False])
 def test_a_wrong_signature_is_one_line_naming_the_controller(reference_testbed, profile,
@@ -227,3 +228,15 @@ for fn in (run_samples, ex.pd_reset, ex.pd_update):
     for name in ("run_samples", "pd_reset", "pd_update"):
         misses, hits = map(int, lines[name])
         assert misses == 0 and hits >= 1, (name, misses, hits)
+
+
+def test_the_law_s_cache_is_stamped_by_its_file_and_the_package():
+    """A law inlines package functions (the kinematics): its cache must see their edits."""
+    from numba.core.caching import InTreeCacheLocator
+
+    locator = example.pd_update._cache._impl.locator          # numba's, for this function
+    assert type(locator).__name__ == "_ControllerLawCacheLocator"
+    own, package = locator.get_source_stamp()
+    assert own == InTreeCacheLocator(example.pd_update.py_func, str(EXAMPLE)).get_source_stamp()
+    assert package == sources_stamp()
+    assert type(_update_dividing._cache._impl.locator) is not type(locator)   # plain jit

@@ -271,7 +271,9 @@ class CompiledLoop:
     @classmethod
     def of(cls, *, model, data, rig, plant, controller, refgen, sensors, sensor_config,
            scenario, metrics_sink, timing, n_samples, record_terms: bool):
-        """The compiled loop of a run, or None (call inside ``hydraulics_installed``)."""
+        """The compiled loop of a run, or None (call inside ``hydraulics_installed``).
+        A CompiledController's functions are compiled and checked here (its
+        :meth:`~controllers.base.CompiledController.compiled_functions` raises)."""
         from bbw_mj.physics.kinematics import LeverKinematics
         from bbw_mj.rig.native import disableflags_address, function_address
         from controllers.feedback_linearization import FeedbackLinearizingController

@@ -93,9 +93,10 @@ def simulate(testbed: Testbed, profile, scenario: Scenario, controller, *,
     state becomes non-finite or non-physical (:meth:`Rig.check_state`).
 
     With ``compiled`` (the default) a run whose blocks all have a compiled form (the
-    built-in controllers, the compiled hydraulics) runs in chunks of
-    :func:`bbw_mj.loop.compiled.run_samples`, with the same results bit for bit;
-    any other controller runs sample by sample in Python.
+    built-in controllers or a :class:`controllers.base.CompiledController`, the
+    compiled hydraulics) runs in chunks of :func:`bbw_mj.loop.compiled.run_samples`,
+    with the same results bit for bit; any other controller runs sample by sample
+    in Python.
     """
     if profile.s_max > testbed.geometry.travel_max + 1e-12:
         raise ParameterError("feel.s_max", profile.s_max,
