@@ -102,8 +102,8 @@ class _ControllerLawCacheLocator(InTreeCacheLocator):
         return super().get_source_stamp(), _ControllerLawCacheLocator._package
 
 
-if _ControllerLawCacheLocator not in CacheImpl._locator_classes:
-    CacheImpl._locator_classes.insert(0, _ControllerLawCacheLocator)
+if _ControllerLawCacheLocator not in CacheImpl._locator_classes:   # after bbw_mj.jit's
+    CacheImpl._locator_classes.insert(1, _ControllerLawCacheLocator)
 
 
 class ControllerSignatureError(BbwError, TypeError):
