@@ -86,9 +86,19 @@ def controller_jit(fn):
 
 
 class _ControllerLawCacheLocator(InTreeCacheLocator):
-    """numba's in-tree cache of a :func:`controller_jit` function: file and package stamp."""
+    """numba's in-tree cache of a :func:`controller_jit` function: file and package stamp,
+    one index per module name (numba rebuilds a cached function's globals by importing
+    its module by name: a file run as a script, ``__main__``, and imported elsewhere
+    must not share entries)."""
 
     _package: str | None = None
+
+    def __init__(self, py_func, py_file):
+        super().__init__(py_func, py_file)
+        self._module = py_func.__module__
+
+    def get_disambiguator(self):
+        return f"{super().get_disambiguator()}-{self._module}"
 
     @classmethod
     def from_function(cls, py_func, py_file):

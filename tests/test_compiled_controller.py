@@ -240,3 +240,16 @@ def test_the_law_s_cache_is_stamped_by_its_file_and_the_package():
     assert own == InTreeCacheLocator(example.pd_update.py_func, str(EXAMPLE)).get_source_stamp()
     assert package == sources_stamp()
     assert type(_update_dividing._cache._impl.locator) is not type(locator)   # plain jit
+
+
+def test_the_example_runs_as_a_script():
+    """``python examples/compiled_controller.py`` (its functions are ``__main__``'s there,
+    ``compiled_controller_example``'s here: separate cache entries)."""
+    out = subprocess.run([sys.executable, str(EXAMPLE)], capture_output=True, text=True,
+                         cwd=ROOT, env={**os.environ, "PYTHONPATH": str(ROOT)}, timeout=300,
+                         check=False)
+    assert out.returncode == 0, out.stderr
+    lines = out.stdout.splitlines()
+    assert [ln.split()[0] for ln in lines] == ["compiled", "Python"]
+    peaks = [ln.split("error|")[1].split("µm")[0] for ln in lines]
+    assert peaks[0] == peaks[1] and float(peaks[0]) > 0
