@@ -227,7 +227,8 @@ def run_samples(k0, k1, n_samples, ints, floats, addresses, warnings, efc,
         row[C_LOOP_GAP] = gap
         row[C_FEEL_PHASE] = float(phase)
         if ints[I_RECORD_TERMS] != 0:
-            terms[k - k0, :] = ctrl_out
+            for j in range(len(ctrl_out)):   # (a slice assignment compiles numba's
+                terms[k - k0, j] = ctrl_out[j]  # shape-error formatting: ~17 % of a cold start)
         metrics_sample(metrics_state, t, row[C_TRACKING_ERROR], row[C_PEDAL_TRAVEL], s, valve, U,
                        p1, p2, row[C_PISTON_FORCE], row[C_FLOW_1], row[C_FLOW_2], v_k, s_k, gauge,
                        gap)
