@@ -34,10 +34,11 @@ def register(sub) -> None:
 def cmd_inspect(args) -> int:
     from bbw_mj.logs.mcap import read_log
     log = read_log(args.log, stream=args.stream)
-    print(f"log: {log.path}  status: {log.status}")
+    print(f"log: {log.path}  status: {log.status}  samples: {log.samples}")
     for group, fields in log.topics.items():      # /sample's groups, /controller
         t = fields["time"]
-        print(f"  {group:<14} {len(t):>8} samples  t = {t[0]:.4f} … {t[-1]:.4f} s  "
+        span = f"t = {t[0]:.4f} … {t[-1]:.4f} s" if len(t) else "no time range"
+        print(f"  {group:<14} {len(t):>8} samples  {span}  "
               f"fields: {', '.join(k for k in fields if k != 'time')}")
     for name, md in log.metadata.items():
         print(f"  metadata {name}: " + ", ".join(f"{k}={v}" for k, v in md.items()))
@@ -47,36 +48,62 @@ def cmd_inspect(args) -> int:
             print(f"  event t={e['time']:.4f} s {e['kind']}: {e['message']}")
     if args.params:
         print(log.params_toml)
-    summary = Path(args.log).with_name("summary.json")
-    if summary.exists():
-        import json
-        m = json.loads(summary.read_text()).get("metrics", {})
-        for k, v in m.items():
-            print(f"  metric {k} = {v:.6g}")
+    for k, v in _summary_metrics(Path(args.log).with_name("summary.json")).items():
+        print(f"  metric {k} = {v:.6g}")
     return 0
 
 
+def _summary_metrics(path: Path) -> dict[str, float]:
+    """The numeric metrics of the ``summary.json`` beside a log ({} if there is none);
+    a damaged one is a one-line error naming it."""
+    import json
+
+    from bbw_mj.errors import ParameterError
+    from bbw_mj.params.files import read_input_text
+    if not path.exists():
+        return {}
+    try:
+        m = json.loads(read_input_text(path, kind="JSON file", max_bytes=16 << 20))["metrics"]
+        if isinstance(m, dict) and all(isinstance(v, (int, float)) and not isinstance(v, bool)
+                                       for v in m.values()):
+            return m
+    except (ValueError, KeyError, TypeError):
+        pass
+    raise ParameterError("metrics", str(path), "a summary.json of bbw-mj run with numeric "
+                         "metrics", "damaged or hand-edited summary", path)
+
+
+def _need_samples(log, what: str) -> None:
+    from bbw_mj.logs.mcap import LogError
+    if log.samples == 0:
+        raise LogError(f"{log.path}: 0 samples (the run stopped before its first sample); "
+                       f"no {what}")
+
+
 def cmd_export(args) -> int:
+    """CSV of the log's channels; a log of 0 samples gives the header alone (0 rows)."""
+    import numpy as np
+
     from bbw_mj.logs.mcap import read_log
-    from bbw_mj.logs.tables import write_export_csv
-    ch = read_log(args.log, stream=args.stream).channels()
+    from bbw_mj.logs.tables import EXPORT_COLUMNS, write_export_csv
+    log = read_log(args.log, stream=args.stream)
+    names = [c for _, c, _ in EXPORT_COLUMNS]
+    ch = log.require(names) if log.samples else {c: np.empty(0) for c in names}
     rows = write_export_csv(ch, args.csv, source=str(args.log))
     print(f"wrote {args.csv} ({rows} rows)")
     return 0
 
 
 def cmd_plot(args) -> int:
-    import tomllib
-
-    from bbw_mj.feel.profile import feel_profile_from_toml_table
     from bbw_mj.logs.mcap import read_log
+    from bbw_mj.loop.channels import CHANNELS
     from bbw_mj.plots.review import review_plots
+    from bbw_mj.runs.spec import spec_from_log
     log = read_log(args.log, stream=args.stream)
-    params = tomllib.loads(log.params_toml)
-    profile = feel_profile_from_toml_table(params["feel"])
+    spec = spec_from_log(log)
+    _need_samples(log, "plots")
     out = Path(args.out) if args.out else Path(args.log).parent
-    written = review_plots(log.channels(), profile, out,
-                           title=f"{params['run']['controller']}")
+    written = review_plots(log.require(CHANNELS), spec.feel, out, title=spec.controller)
     for k, v in written.items():
         print(f"  {k}: {v}")
     return 0

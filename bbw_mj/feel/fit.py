@@ -32,6 +32,7 @@ from scipy.signal import savgol_coeffs, savgol_filter
 
 from bbw_mj.errors import ParameterError
 from bbw_mj.feel.profile import FeelProfile, TableFeelSet, write_feel_profile_toml
+from bbw_mj.params.files import MAX_CSV_BYTES, read_input_text
 
 __all__ = ["FitResult", "MeasuredFeel", "read_feel_csv", "fit_feel_profile",
            "write_feel_profile_toml", "CSV_COLUMNS", "MIN_ROWS"]
@@ -75,14 +76,7 @@ def read_feel_csv(csv_path: str | Path, *, min_rows: int = MIN_ROWS) -> Measured
     median period) and fewer than ``min_rows`` rows.
     """
     path = Path(csv_path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise ParameterError("<file>", str(path), "an existing CSV file", "file not found",
-                             path) from None
-    except (OSError, UnicodeDecodeError) as err:
-        raise ParameterError("<file>", str(path), "a readable UTF-8 CSV file", str(err),
-                             path) from None
+    text = read_input_text(path, kind="CSV file", max_bytes=MAX_CSV_BYTES)
     lines = text.splitlines()
     i = 0
     while i < len(lines) and (lines[i].lstrip().startswith("#") or not lines[i].strip()):

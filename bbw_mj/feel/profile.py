@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import os
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Union
@@ -33,6 +32,7 @@ from scipy.interpolate import PchipInterpolator
 
 from bbw_mj.errors import ParameterError
 from bbw_mj.params.fields import check_fields, option, quantity
+from bbw_mj.params.files import resolve_name_or_path
 from bbw_mj.params.testbed import models_dir
 from bbw_mj.params.toml import from_toml_table, read_toml, to_toml_table
 
@@ -341,17 +341,9 @@ def builtin_feel_profiles() -> list[str]:
 
 
 def resolve_feel_profile_path(name_or_path: str | Path) -> Path:
-    """A built-in profile name (models/feels/NAME.toml) or a file path."""
-    p = Path(name_or_path)
-    if isinstance(name_or_path, Path) or p.suffix == ".toml" or os.sep in str(name_or_path) \
-            or p.exists():
-        return p
-    builtin = models_dir() / "feels" / f"{name_or_path}.toml"
-    if not builtin.exists():
-        raise ParameterError("feel profile", str(name_or_path),
-                             "a TOML path or one of: " + ", ".join(builtin_feel_profiles()),
-                             "unknown feel profile")
-    return builtin
+    """A built-in profile name (models/feels/NAME.toml) or a file path
+    (:func:`bbw_mj.params.files.resolve_name_or_path`: a word is always the built-in)."""
+    return resolve_name_or_path(name_or_path, models_dir() / "feels", "feel profile")
 
 
 def feel_profile_from_toml_table(table: Any, *, file: str | Path | None = None) -> FeelProfile:

@@ -27,9 +27,11 @@ earlier layout (one JSON message per group topic, non-finite numbers as null).
 from __future__ import annotations
 
 import json
+import os
 import re
 import struct
 import time
+import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -282,6 +284,24 @@ class LogData:
                 out[name] = arr
         return out
 
+    def require(self, names) -> dict[str, np.ndarray]:
+        """The channels ``names`` (a dict, as :meth:`channels`), LogError if one is missing
+        or their lengths differ (a log of another layout, or hand-made)."""
+        ch = self.channels()
+        missing = [n for n in names if n not in ch]
+        if missing:
+            raise LogError(f"{self.path}: no channel {missing[0]} (not a bbw-mj run log "
+                           "of this layout)")
+        if len({len(ch[n]) for n in names}) > 1:
+            raise LogError(f"{self.path}: channels of unequal length (a damaged log)")
+        return ch
+
+    @property
+    def samples(self) -> int:
+        """Number of control samples (0 for a run stopped before its first sample)."""
+        return max((len(f["time"]) for t, f in self.topics.items()
+                    if t != "/controller" and "time" in f), default=0)
+
     @property
     def controller_terms(self) -> dict[str, np.ndarray]:
         return self.topics.get("/controller", {})
@@ -291,9 +311,20 @@ class LogData:
         ends = [e for e in self.events if e["kind"] not in ("start", "warning")]
         return ends[-1]["kind"] if ends else "unfinished"
 
+    def attachment_text(self, name: str) -> str:
+        """The UTF-8 text of attachment ``name``; LogError naming log and attachment if it
+        is absent or not UTF-8."""
+        if name not in self.attachments:
+            raise LogError(f"{self.path}: no {name} attachment (not a bbw-mj run log)")
+        try:
+            return self.attachments[name].decode("utf-8")
+        except UnicodeDecodeError as err:
+            raise LogError(f"{self.path}:{name}: attachment is not UTF-8 text "
+                           f"({err.reason} at byte {err.start})") from None
+
     @property
     def params_toml(self) -> str:
-        return self.attachments.get("params.toml", b"").decode()
+        return self.attachment_text("params.toml")
 
     def to_pandas(self):
         """One DataFrame of all channels, indexed by time (needs pandas)."""
@@ -301,39 +332,83 @@ class LogData:
         return pd.DataFrame(self.channels()).set_index("time")
 
 
+_ATTACHMENT, _FOOTER = 0x09, 0x02
+
+
+class _Truncated(LogError):
+    """The file ends before its footer (a killed run)."""
+
+
+def check_attachment_crcs(path: Path) -> None:
+    """Check the CRC32 of every top-level attachment record (mcap's reader skips them).
+
+    Walks the records by their lengths and stops at the footer or at a record cut
+    off by the end of the file (a killed run: the record reader deals with it).
+    Raises LogError naming the log and the attachment on a mismatch.
+    """
+    u32, u64 = struct.Struct("<I"), struct.Struct("<Q")
+    with open(path, "rb") as fh:
+        size = os.fstat(fh.fileno()).st_size
+        pos = 8
+        fh.seek(pos)
+        while pos + 9 <= size:
+            head = fh.read(9)
+            opcode, (length,) = head[0], u64.unpack(head[1:])
+            if opcode == _FOOTER or pos + 9 + length > size:
+                return
+            if opcode != _ATTACHMENT:
+                fh.seek(length, os.SEEK_CUR)
+                pos += 9 + length
+                continue
+            body = fh.read(length)
+            pos += 9 + length
+            try:
+                (n,) = u32.unpack_from(body, 16)
+                name = body[20:20 + n].decode("utf-8", "replace")
+                off = 20 + n
+                (n,) = u32.unpack_from(body, off)
+                off += 4 + n
+                (n,) = u64.unpack_from(body, off)
+                off += 8 + n
+                (crc,) = u32.unpack_from(body, off)
+            except struct.error:
+                raise LogError(f"{path}: an attachment record is malformed (its fields "
+                               "overrun its length)") from None
+            if crc != 0 and zlib.crc32(body[:off]) != crc:
+                raise LogError(f"{path}:{name}: attachment CRC mismatch (the file is damaged)")
+
+
 def _records(path: Path, stream: bool):
-    """Yield ('message', (topic, encoding, schema text), message), ('attachment', name,
-    data) and ('metadata', name, dict); ``stream`` reads record by record (a killed run)."""
-    from mcap.reader import make_reader
-    from mcap.records import Attachment, Channel, Message, Metadata, Schema
+    """Yield ('message', (channel id, topic, encoding, schema bytes), message),
+    ('attachment', name, data) and ('metadata', name, dict), reading record by record
+    with mcap's stream reader, which checks chunk CRCs and the data-section CRC.
+    ``stream`` accepts a file that ends early (a killed run): what was read is kept;
+    otherwise a file without its footer is an error."""
+    from mcap.records import Attachment, Channel, Footer, Message, Metadata, Schema
     from mcap.stream_reader import StreamReader
-    f = open(path, "rb")
-    try:
-        if not stream:
-            reader = make_reader(f, validate_crcs=True)
-            for schema, channel, message in reader.iter_messages():
-                yield "message", (channel.id, channel.topic, channel.message_encoding,
-                                  schema.data if schema else b""), message
-            for att in reader.iter_attachments():
-                yield "attachment", att.name, att.data
-            for md in reader.iter_metadata():
-                yield "metadata", md.name, md.metadata
-            return
-        schemas, channels = {}, {}
-        for record in StreamReader(f, skip_magic=False, emit_chunks=False, validate_crcs=True).records:
+    schemas, channels = {}, {}
+    footer = False
+    with open(path, "rb") as f:
+        for record in StreamReader(f, skip_magic=False, emit_chunks=False, validate_crcs=True,
+                                   record_size_limit=os.fstat(f.fileno()).st_size).records:
             if isinstance(record, Schema):
                 schemas[record.id] = record.data
             elif isinstance(record, Channel):
                 channels[record.id] = (record.id, record.topic, record.message_encoding,
                                        schemas.get(record.schema_id, b""))
             elif isinstance(record, Message):
+                if record.channel_id not in channels:
+                    raise LogError(f"a message on channel {record.channel_id}, which no "
+                                   "channel record defines")
                 yield "message", channels[record.channel_id], record
             elif isinstance(record, Attachment):
                 yield "attachment", record.name, record.data
             elif isinstance(record, Metadata):
                 yield "metadata", record.name, record.metadata
-    finally:
-        f.close()
+            elif isinstance(record, Footer):
+                footer = True
+    if not footer and not stream:
+        raise _Truncated("the file ends before its footer")
 
 
 def _decode_cdr(schema: bytes, payloads: list[bytes]):
@@ -361,24 +436,55 @@ def _merge(parts):
     return times[order], {k: v[order] for k, v in cols.items()}
 
 
+def _event(data: bytes) -> dict:
+    """One /events message as a dict with a numeric time and str kind and message."""
+    e = json.loads(data)
+    if (not isinstance(e, dict) or not isinstance(e.get("kind"), str)
+            or not isinstance(e.get("message"), str)
+            or isinstance(e.get("time"), bool) or not isinstance(e.get("time"), (int, float))):
+        raise LogError("an /events message is not {time: number, kind: str, message: str}")
+    return e
+
+
+def _json_columns(payloads: list[bytes]) -> dict[str, np.ndarray]:
+    """{field: column} of a channel's JSON messages (objects of numbers or null)."""
+    msgs = [json.loads(p) for p in payloads]
+    if not all(isinstance(m, dict) for m in msgs):
+        raise LogError("a message is not a JSON object")
+    keys = list(dict.fromkeys(k for m in msgs for k in m))
+    try:
+        return {k: np.array([np.nan if m.get(k) is None else m[k] for m in msgs], dtype=float)
+                for k in keys}
+    except (TypeError, ValueError) as err:
+        raise LogError(f"a field is not a number ({err})") from None
+
+
 def read_log(path: str | Path, *, stream: bool = False) -> LogData:
-    """Read a log into arrays. ``stream=True`` reads a truncated file (a killed run)
-    record by record up to its last complete chunk."""
+    """Read a log into arrays, checking every CRC it holds (chunks, data section,
+    attachments); any damage is a :class:`LogError` naming the log.
+
+    ``stream=True`` reads a truncated file (a killed run) up to its last complete
+    record.  A run stopped before its first sample reads as a log of 0 samples.
+    """
     path = Path(path)
     if not path.exists():
         raise LogError(f"{path}: no such file")
+    if not path.is_file():
+        raise LogError(f"{path}: not a regular file")
     with open(path, "rb") as fh:
         if fh.read(8) != b"\x89MCAP0\r\n":
             raise LogError(f"{path}: not an MCAP file (bad magic)")
+    check_attachment_crcs(path)
     by_channel: dict[int, tuple] = {}          # id → (topic, encoding, schema, payloads, times)
     attachments, metadata = {}, {}
     events = []
+    from mcap.exceptions import EndOfFile, RecordLengthLimitExceeded
     try:
         for kind, name, payload in _records(path, stream):
             if kind == "message":
                 cid, topic, encoding, schema = name
                 if topic == "/events":
-                    events.append(json.loads(payload.data))
+                    events.append(_event(payload.data))
                     continue
                 entry = by_channel.setdefault(cid, (topic, encoding, schema, [], []))
                 entry[3].append(payload.data)
@@ -387,12 +493,12 @@ def read_log(path: str | Path, *, stream: bool = False) -> LogData:
                 attachments[name] = bytes(payload)
             else:
                 metadata[name] = dict(payload)
-    except LogError:
-        raise
-    except Exception as err:  # truncated or corrupt file: keep what was read in stream mode
-        if not stream:
-            raise LogError(f"{path}: unreadable MCAP ({type(err).__name__}: {err}); "
+    except (_Truncated, EndOfFile, RecordLengthLimitExceeded) as err:
+        if not stream:     # a killed run: what was read is kept in stream mode
+            raise LogError(f"{path}: truncated MCAP ({type(err).__name__}: {err}); "
                            "a killed run can be read with stream=True") from None
+    except Exception as err:     # CRC mismatch, bad JSON, broken record: damage
+        raise LogError(f"{path}: damaged log ({type(err).__name__}: {err})") from None
     parts: dict[str, list] = {}
     for topic, encoding, schema, payloads, times in by_channel.values():
         t = np.array(times, dtype=np.int64)
@@ -413,12 +519,10 @@ def read_log(path: str | Path, *, stream: bool = False) -> LogData:
                 parts.setdefault(name, []).append((t.copy(), sub))
         elif encoding == "json":
             try:
-                msgs = [json.loads(p) for p in payloads]
-            except ValueError as err:
-                raise LogError(f"{path}: a {topic} message is not JSON ({err})") from None
-            keys = list(dict.fromkeys(k for m in msgs for k in m))
-            cols = {k: np.array([np.nan if m.get(k) is None else m[k] for m in msgs], dtype=float)
-                    for k in keys}
+                cols = _json_columns(payloads)
+            except (LogError, ValueError) as err:
+                raise LogError(f"{path}: a {topic} message is not a bbw-mj JSON layout "
+                               f"({err})") from None
             parts.setdefault(topic, []).append((t, cols))
         else:
             raise LogError(f"{path}: channel {topic} has message encoding {encoding!r}; "
@@ -427,5 +531,7 @@ def read_log(path: str | Path, *, stream: bool = False) -> LogData:
     for name, p in parts.items():
         if name == SAMPLE_TOPIC:          # only its groups carry fields
             continue
+        if any("time" not in c for _, c in p):
+            raise LogError(f"{path}: topic {name} has no 'time' field")
         log_times[name], topics[name] = _merge(p)
     return LogData(path, topics, log_times, attachments, metadata, events)

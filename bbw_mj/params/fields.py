@@ -4,13 +4,15 @@ A parameter dataclass declares each field with :func:`quantity` (a number with a
 unit, a one-line meaning and an allowed range) or :func:`option` (a bool, str or
 int with its choices).  :func:`check_fields` (called from ``__post_init__``)
 enforces the ranges and names the field; :func:`describe` lists every field for
-the docs.  TOML reading and writing is :mod:`bbw_mj.params.toml`.
+the docs; :func:`safe_name` checks every name that becomes a file or folder name.
+TOML reading and writing is :mod:`bbw_mj.params.toml`.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
+import re
 import typing
 from typing import Any
 
@@ -87,3 +89,31 @@ def describe(cls: type) -> list[tuple[str, str, str, str]]:
             rows.append((f.name, f.metadata.get("unit", ""),
                          allowed_text(f.metadata), f.metadata.get("doc", "")))
     return rows
+
+
+#: A name usable as one path component on every OS: letters, digits, ``_ - . +``, not
+#: starting with a dot, at most 100 characters.
+SAFE_NAME = re.compile(r"[A-Za-z0-9_+-][A-Za-z0-9_.+-]{0,99}")
+
+
+def safe_name(value: object, field: str, file: str | None = None) -> str:
+    """``value`` if it can be one path component inside an output folder, else ParameterError.
+
+    Used wherever a name from a definition file or a log becomes part of a file
+    or folder name, so no name can reach outside the output root (no ``/``,
+    ``\\``, ``..``, hidden files, empty names or control characters).
+    """
+    if not isinstance(value, str) or not SAFE_NAME.fullmatch(value):
+        raise ParameterError(field, value, "1 to 100 of A-Z a-z 0-9 _ - . +, not starting "
+                             "with '.'", "not usable as a file name", file)
+    return value
+
+
+def slug(text: str) -> str:
+    """``text`` with every character :data:`SAFE_NAME` does not allow replaced by ``_``.
+
+    The file-name form of a free-text name (e.g. a scenario read from "my trace.csv");
+    the result still goes through :func:`safe_name` where it becomes a path.
+    """
+    out = re.sub(r"[^A-Za-z0-9_.+-]", "_", text)[:100]
+    return "_" + out[1:] if out.startswith(".") else out

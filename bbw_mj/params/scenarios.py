@@ -16,6 +16,7 @@ import numpy as np
 
 from bbw_mj.errors import ParameterError
 from bbw_mj.jit import jit
+from bbw_mj.params.files import MAX_CSV_BYTES, is_builtin_name, read_input_text
 from bbw_mj.params.toml import read_toml
 
 # kinds (params[KIND]); any other kind name is read as ramps, as it always was
@@ -198,12 +199,7 @@ def _check_series(times, forces, where):
 def load_scenario_csv(path: str | Path, name: str | None = None) -> Scenario:
     """A recorded force trace: CSV with header ``time_s,force_N`` (comment lines '#')."""
     path = Path(path)
-    try:
-        text = path.read_text()
-    except FileNotFoundError:
-        raise ParameterError("<file>", str(path), "an existing CSV file", "file not found", path) from None
-    except (OSError, UnicodeDecodeError) as err:
-        raise ParameterError("<file>", str(path), "a readable UTF-8 CSV file", str(err), path) from None
+    text = read_input_text(path, kind="CSV file", max_bytes=MAX_CSV_BYTES)
     rows = [r for r in csv.reader(line for line in text.splitlines()
                                   if line.strip() and not line.lstrip().startswith("#"))]
     if not rows or [c.strip() for c in rows[0]] != ["time_s", "force_N"]:
@@ -261,14 +257,21 @@ def scenario_from_table(table: dict, where: str | Path | None = None) -> Scenari
 
 
 def load_scenario(name_or_path: str | Path) -> Scenario:
-    """A built-in name, a ``.csv`` force trace or a ``.toml`` scenario file."""
+    """A built-in name, a ``.csv`` force trace or a ``.toml`` scenario file.
+
+    A word (:func:`bbw_mj.params.files.is_builtin_name`) is always a built-in,
+    even if a file of that name exists; anything else is a path.
+    """
     key = str(name_or_path)
-    if key in BUILTIN:
-        return BUILTIN[key]
+    if is_builtin_name(name_or_path):
+        if key in BUILTIN:
+            return BUILTIN[key]
+        raise ParameterError("scenario", key, "one of " + ", ".join(BUILTIN)
+                             + ", or a .csv/.toml file", "unknown scenario")
     path = Path(key)
     if path.suffix.lower() == ".csv":
         return load_scenario_csv(path)
     if path.suffix.lower() == ".toml":
         return scenario_from_table(read_toml(path), path)
-    raise ParameterError("scenario", key, "one of " + ", ".join(BUILTIN) + ", or a .csv/.toml file",
-                         "unknown scenario")
+    raise ParameterError("scenario", key, "a built-in name or a file ending .csv or .toml",
+                         "unknown file type")

@@ -29,6 +29,7 @@ import numpy as np
 from bbw_mj import linkage
 from bbw_mj.errors import ParameterError
 from bbw_mj.params.fields import check_fields, option, quantity
+from bbw_mj.params.files import resolve_name_or_path
 from bbw_mj.params.toml import from_toml_table, load_toml
 
 
@@ -274,16 +275,9 @@ def replace_fields(obj, changes: dict):
 
 
 def resolve_testbed_path(name_or_path: str | Path) -> Path:
-    """A built-in testbed name (models/testbeds/NAME.toml) or a file path."""
-    p = Path(name_or_path)
-    if p.suffix == ".toml" or p.exists() or os.sep in str(name_or_path):
-        return p
-    builtin = models_dir() / "testbeds" / f"{name_or_path}.toml"
-    if not builtin.exists():
-        known = sorted(q.stem for q in (models_dir() / "testbeds").glob("*.toml"))
-        raise ParameterError("testbed", str(name_or_path),
-                             "a TOML path or one of: " + ", ".join(known), "unknown testbed")
-    return builtin
+    """A built-in testbed name (models/testbeds/NAME.toml) or a file path
+    (:func:`bbw_mj.params.files.resolve_name_or_path`: a word is always the built-in)."""
+    return resolve_name_or_path(name_or_path, models_dir() / "testbeds", "testbed")
 
 
 def load_testbed(name_or_path: str | Path = "reference") -> Testbed:

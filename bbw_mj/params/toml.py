@@ -19,6 +19,7 @@ from typing import Any, TypeVar
 
 from bbw_mj.errors import ParameterError
 from bbw_mj.params.fields import allowed_text
+from bbw_mj.params.files import MAX_TOML_BYTES, read_input_text
 
 T = TypeVar("T")
 
@@ -106,21 +107,20 @@ def from_toml_table(cls: type[T], table: Any, *, file: str | Path | None = None,
         raise err.with_context(file, prefix or None) from None
 
 
-def read_toml(path: str | Path) -> dict:
-    """Parse a TOML file; a missing or malformed file raises ParameterError."""
-    path = Path(path)
+def parse_toml(text: str, where: str | Path) -> dict:
+    """Parse TOML text (a file's or a log attachment's); malformed TOML raises ParameterError
+    naming ``where``."""
     try:
-        with path.open("rb") as fh:
-            return tomllib.load(fh)
-    except FileNotFoundError:
-        raise ParameterError("<file>", str(path), "an existing TOML file",
-                             "file not found", path) from None
+        return tomllib.loads(text)
     except tomllib.TOMLDecodeError as err:
-        raise ParameterError("<file>", str(path), "valid TOML",
-                             f"malformed TOML: {err}", path) from None
-    except (OSError, UnicodeDecodeError) as err:
-        raise ParameterError("<file>", str(path), "a readable UTF-8 TOML file",
-                             str(err), path) from None
+        raise ParameterError("<file>", str(where), "valid TOML", f"malformed TOML: {err}",
+                             where) from None
+
+
+def read_toml(path: str | Path) -> dict:
+    """Parse a TOML file (:func:`bbw_mj.params.files.read_input_text`: a regular file of
+    at most 1 MiB); a missing, unreadable or malformed file raises ParameterError."""
+    return parse_toml(read_input_text(path, kind="TOML file", max_bytes=MAX_TOML_BYTES), path)
 
 
 def load_toml(cls: type[T], path: str | Path) -> T:

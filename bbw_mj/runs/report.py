@@ -5,10 +5,10 @@ from __future__ import annotations
 import base64
 import html
 import tempfile
-import tomllib
 from pathlib import Path
 
-from bbw_mj.logs.mcap import read_log
+from bbw_mj.logs.mcap import LogError, read_log
+from bbw_mj.runs.spec import spec_from_log
 
 
 def _metrics_rows(metrics: dict) -> str:
@@ -20,19 +20,21 @@ def _metrics_rows(metrics: dict) -> str:
 
 def write_report(log_path: str | Path, out: str | Path | None = None) -> Path:
     """Write ``report.html`` beside the log (or to ``out``) from the log alone."""
-    from bbw_mj.feel.profile import feel_profile_from_toml_table
+    from bbw_mj.loop.channels import CHANNELS
     from bbw_mj.loop.metrics import metrics_from_channels
     from bbw_mj.plots.review import review_plots
 
     log_path = Path(log_path)
     log = read_log(log_path)
-    params = tomllib.loads(log.params_toml)
-    scenario = tomllib.loads(log.attachments.get("scenario.toml", b"").decode())
-    profile = feel_profile_from_toml_table(params["feel"])
-    ch = log.channels()
-    metrics = metrics_from_channels(ch, params["run"]["control_period"], profile)
+    spec = spec_from_log(log)          # the attachments, checked as parameter files are
+    if log.samples == 0:
+        raise LogError(f"{log_path}: 0 samples (the run stopped before its first sample); "
+                       "no report")
+    profile = spec.feel
+    ch = log.require(CHANNELS)
+    metrics = metrics_from_channels(ch, spec.control_period, profile)
     with tempfile.TemporaryDirectory() as tmp:
-        plots = review_plots(ch, profile, tmp, title=params["run"]["controller"])
+        plots = review_plots(ch, profile, tmp, title=spec.controller)
         images = {k: base64.b64encode(Path(p).read_bytes()).decode() for k, p in plots.items()}
     run_md = log.metadata.get("run", {})
     events = "".join(f"<li>t = {e['time']:.4f} s — <b>{html.escape(e['kind'])}</b>: "
@@ -52,15 +54,15 @@ overflow-x: auto; }}
 </style></head><body>
 <h1>bbw-mj run report</h1>
 <p>Log <code>{html.escape(str(log_path))}</code> — status <b>{html.escape(log.status)}</b>;
-scenario <b>{html.escape(scenario.get('name', ''))}</b>,
-controller <b>{html.escape(str(params['run']['controller']))}</b>,
-testbed <b>{html.escape(params['testbed']['name'])}</b>, feel <b>{html.escape(profile.name)}</b>.</p>
+scenario <b>{html.escape(spec.scenario.name)}</b>,
+controller <b>{html.escape(spec.controller)}</b>,
+testbed <b>{html.escape(spec.testbed.name)}</b>, feel <b>{html.escape(profile.name)}</b>.</p>
 <h2>Events</h2><ul>{events}</ul>
 <h2>Metrics (SI units, from the log)</h2><table>{_metrics_rows(metrics)}</table>
 <h2>Plots</h2>{figs}
 <h2>Provenance</h2><table>{prov}</table>
 <h2>Resolved parameters (params.toml)</h2><pre>{html.escape(log.params_toml)}</pre>
-<h2>Scenario (scenario.toml)</h2><pre>{html.escape(log.attachments.get('scenario.toml', b'').decode())}</pre>
+<h2>Scenario (scenario.toml)</h2><pre>{html.escape(log.attachment_text('scenario.toml'))}</pre>
 </body></html>
 """
     out = Path(out) if out else log_path.with_name("report.html")

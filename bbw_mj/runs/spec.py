@@ -23,10 +23,18 @@ from bbw_mj.feel.profile import (
 )
 from bbw_mj.params.scenarios import Scenario, scenario_from_table
 from bbw_mj.params.sensors import SensorConfig
-from bbw_mj.params.testbed import Testbed, testbed_from_table
+from bbw_mj.params.testbed import Testbed
 from bbw_mj.loop.timing import LoopTiming
 from bbw_mj.params import presets
-from bbw_mj.params.toml import from_toml_table, to_toml_table, tomlable, untomlable
+from bbw_mj.params.fields import check_fields, option, quantity
+from bbw_mj.params.toml import (
+    from_toml_table,
+    parse_toml,
+    to_toml_table,
+    tomlable,
+    untomlable,
+)
+from controllers.registry import CONTROLLERS
 
 
 @dataclass(frozen=True)
@@ -111,34 +119,90 @@ class RunSpec:
         return params, self.scenario.to_table()
 
     @classmethod
-    def from_tables(cls, params: dict, scenario: dict, where: str = "params.toml") -> "RunSpec":
+    def from_tables(cls, params: dict, scenario: dict, where: str = "params.toml",
+                    scenario_where: str | None = None) -> "RunSpec":
+        """The spec of a ``params.toml`` and ``scenario.toml`` table, checked field by field
+        as parameter files are; every error is a ParameterError naming ``where`` (or
+        ``scenario_where`` for the scenario)."""
+        for table, name in ((params, "params.toml"), (scenario, "scenario.toml")):
+            if not isinstance(table, dict):
+                raise ParameterError("<top level>", table, f"a {name} table", "wrong type", where)
+        unknown = sorted(set(params) - set(_PARAMS_TABLES))
+        if unknown:
+            raise ParameterError(unknown[0], params[unknown[0]], "tables "
+                                 + ", ".join(_PARAMS_TABLES), "unknown table", where)
+        for key in ("run", "testbed", "controller_model", "feel"):
+            if key not in params:
+                raise ParameterError(key, None, f"a [{key}] table in the log's params.toml",
+                                     "missing table", where)
+        run = from_toml_table(_RunTable, params["run"], file=where, prefix="run")
+        config = params.get("controller_config", {})
+        config_class = _config_class(run.controller)
+        if config_class is not None:
+            from_toml_table(config_class, config, file=where, prefix="controller_config")
+        elif not isinstance(config, dict):
+            raise ParameterError("controller_config", config, "a table", "wrong type", where)
         try:
-            run = params["run"]
+            feel = feel_profile_from_toml_table(params["feel"], file=where)
+        except ParameterError as err:
+            raise err.with_context(where, "feel") from None
+        try:
             return cls(
-                testbed=testbed_from_table(params["testbed"], where),
-                feel=feel_profile_from_toml_table(params["feel"], file=where),
-                scenario=scenario_from_table(scenario, where),
-                controller=str(run["controller"]),
-                controller_config=untomlable(params.get("controller_config", {})),
-                controller_model=testbed_from_table(params["controller_model"], where),
-                sensors=from_toml_table(SensorConfig, params.get("sensors", {}), file=where),
-                control_period=float(run["control_period"]),
-                physics_step=float(run["physics_step"]),
-                duration=float(run["duration"]))
-        except KeyError as err:
-            raise ParameterError(str(err.args[0]), None, "present in the log's params.toml",
-                                 "missing table or key", where) from None
+                testbed=from_toml_table(Testbed, params["testbed"], file=where, prefix="testbed"),
+                feel=feel,
+                scenario=scenario_from_table(scenario, scenario_where or where),
+                controller=run.controller,
+                controller_config=untomlable(config),
+                controller_model=from_toml_table(Testbed, params["controller_model"],
+                                                 file=where, prefix="controller_model"),
+                sensors=from_toml_table(SensorConfig, params.get("sensors", {}), file=where,
+                                        prefix="sensors"),
+                control_period=run.control_period, physics_step=run.physics_step,
+                duration=run.duration)
+        except ParameterError as err:
+            raise (err if err.file else err.with_context(where)) from None
 
 
-def spec_from_log(path) -> RunSpec:
-    """The run specification attached to a log (``params.toml``, ``scenario.toml``)."""
-    import tomllib
+#: The tables of a log's params.toml (:meth:`RunSpec.to_tables`).
+_PARAMS_TABLES = ("run", "testbed", "controller_model", "controller_config", "feel", "sensors")
 
-    from bbw_mj.logs.mcap import LogError, read_log
-    log = read_log(path)
-    try:
-        params = tomllib.loads(log.attachments["params.toml"].decode())
-        scenario = tomllib.loads(log.attachments["scenario.toml"].decode())
-    except KeyError as err:
-        raise LogError(f"{path}: no {err.args[0]} attachment (not a bbw-mj run log)") from None
-    return RunSpec.from_tables(params, scenario, f"{path}:params.toml")
+
+@dataclass(frozen=True)
+class _RunTable:
+    """The ``[run]`` table of a log's params.toml (ranges: :class:`RunSpec`)."""
+
+    controller: str = option("controller name", choices=CONTROLLERS)
+    control_period: float = quantity("s", "control period", gt=0.0, le=0.1)
+    physics_step: float = quantity("s", "physics step", gt=0.0, le=0.1)
+    duration: float = quantity("s", "simulated time", ge=0.0, le=3600.0)
+
+    def __post_init__(self) -> None:
+        check_fields(self)
+
+
+def _config_class(controller: str):
+    """The dataclass of ``controller``'s options (None: free options, e.g. open-loop)."""
+    if controller == "feedback-linearization":
+        from controllers.feedback_linearization import FeedbackLinearizationConfig
+        return FeedbackLinearizationConfig
+    if controller == "pid":
+        from controllers.pid_tuning import PidConfig
+        return PidConfig
+    return None
+
+
+def spec_from_log(log) -> RunSpec:
+    """The run specification attached to a log (``params.toml``, ``scenario.toml``).
+
+    ``log``: a path or a :class:`~bbw_mj.logs.mcap.LogData`.  The attachments are
+    checked as parameter files are (:meth:`RunSpec.from_tables`); an error names
+    the log and the attachment, e.g. ``runs/a/run.mcap:params.toml``.
+    """
+    from bbw_mj.logs.mcap import LogData, read_log
+    if not isinstance(log, LogData):
+        log = read_log(log)
+    where = f"{log.path}:params.toml"
+    scenario_where = f"{log.path}:scenario.toml"
+    params = parse_toml(log.attachment_text("params.toml"), where)
+    scenario = parse_toml(log.attachment_text("scenario.toml"), scenario_where)
+    return RunSpec.from_tables(params, scenario, where, scenario_where)

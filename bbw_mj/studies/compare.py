@@ -26,6 +26,7 @@ import numpy as np
 
 from bbw_mj.errors import ParameterError, SimulationDiverged
 from bbw_mj.feel.profile import FeelProfile
+from bbw_mj.params.fields import safe_name, slug
 from bbw_mj.params.scenarios import Scenario
 from bbw_mj.params.testbed import Testbed
 from bbw_mj.physics.kinematics import linkage_figures
@@ -157,6 +158,11 @@ def compare_testbeds(testbeds: list[Testbed], scenarios: list[Scenario], feel: F
             raise ParameterError("feel.s_max", feel.s_max,
                                  f"<= travel_max = {tb.geometry.travel_max:g} m of testbed "
                                  f"'{tb.name}'", f"profile '{feel.name}' needs more travel")
+    # Scenario names become file names (tracking_NAME.png): one safe component each, distinct.
+    slugs = {sc.name: safe_name(slug(sc.name), "scenario name") for sc in scenarios}
+    if len(set(slugs.values())) != len(scenarios):
+        raise ParameterError("scenarios", [sc.name for sc in scenarios],
+                             "names that stay distinct as file names", "duplicate")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     labels = unique_labels(testbeds)
@@ -178,7 +184,7 @@ def compare_testbeds(testbeds: list[Testbed], scenarios: list[Scenario], feel: F
     files["linkage"] = plot_linkages(labels, testbeds, out / "linkage.png")
     for sc in (scenarios if simulate else []):
         mine = [r for r in runs if r.scenario == sc.name]
-        slug = "".join(c if c.isalnum() or c in "-_" else "_" for c in sc.name)
+        slug = slugs[sc.name]
         files[f"tracking_{sc.name}"] = plot_tracking(mine, out / f"tracking_{slug}.png", sc.name)
         files[f"pressures_{sc.name}"] = plot_pressures(mine, out / f"pressures_{slug}.png",
                                                        sc.name)

@@ -22,7 +22,6 @@ import hashlib
 import itertools
 import json
 import math
-import os
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -37,7 +36,8 @@ from bbw_mj.feel.profile import (
     load_feel_profile,
 )
 from bbw_mj.loop.timing import LoopTiming
-from bbw_mj.params.fields import check_fields, option, quantity
+from bbw_mj.params.fields import check_fields, option, quantity, safe_name, slug
+from bbw_mj.params.files import is_builtin_name
 from bbw_mj.params.presets import SETTINGS
 from bbw_mj.params.scenarios import Scenario, load_scenario, scenario_from_table
 from bbw_mj.params.testbed import (
@@ -264,6 +264,9 @@ class SweepDefinition:
     map_metrics: tuple[str, ...] = ()
     description: str = _OPTIONS.description
 
+    def __post_init__(self) -> None:
+        safe_name(self.name, "name")     # the default output folder is runs/sweep-NAME
+
     # -- sample -------------------------------------------------------------
     def points(self) -> list[tuple[float, ...]]:
         """The sample: one tuple of field values per point, in point order."""
@@ -328,10 +331,10 @@ class SweepDefinition:
 # Reading a definition
 # --------------------------------------------------------------------------------------
 def _resolve(value: str, folder: Path | None) -> str:
-    """A path relative to the sweep file's folder; names (no suffix, no /) unchanged."""
+    """A path relative to the sweep file's folder; built-in names
+    (:func:`bbw_mj.params.files.is_builtin_name`) unchanged."""
     p = Path(value)
-    looks_like_path = p.suffix != "" or os.sep in value or "/" in value
-    if folder is not None and looks_like_path and not p.is_absolute():
+    if folder is not None and not is_builtin_name(value) and not p.is_absolute():
         return str(folder / p)
     return value
 
@@ -407,9 +410,11 @@ def sweep_from_table(table: dict, where: str | Path | None = None,
                              None, where)
     objective = from_toml_table(Objective, table.get("objective", {}), file=where,
                                 prefix="objective")
+    # The name becomes the default output folder runs/sweep-NAME: one safe path component.
+    name = safe_name(opts.name, "name", where) if opts.name is not None else \
+        safe_name(slug(Path(str(where)).stem) if where else "sweep", "name", where)
     return SweepDefinition(
-        name=opts.name if opts.name is not None else (Path(str(where)).stem if where
-                                                      else "sweep"),
+        name=name,
         description=opts.description, base=base_tb, fields=fields, scenarios=scenarios,
         feel=feel_p, method=sampling.method, n=sampling.n, sample_seed=sampling.seed,
         controller=opts.controller, setting=opts.setting, model=opts.model,
