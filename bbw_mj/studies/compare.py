@@ -159,8 +159,8 @@ def compare_testbeds(testbeds: list[Testbed], scenarios: list[Scenario], feel: F
                                  f"<= travel_max = {tb.geometry.travel_max:g} m of testbed "
                                  f"'{tb.name}'", f"profile '{feel.name}' needs more travel")
     # Scenario names become file names (tracking_NAME.png): one safe component each, distinct.
-    slugs = {sc.name: safe_name(slug(sc.name), "scenario name") for sc in scenarios}
-    if len(set(slugs.values())) != len(scenarios):
+    stems = {sc.name: safe_name(slug(sc.name), "scenario name") for sc in scenarios}
+    if len(set(stems.values())) != len(scenarios):
         raise ParameterError("scenarios", [sc.name for sc in scenarios],
                              "names that stay distinct as file names", "duplicate")
     out = Path(out)
@@ -184,9 +184,9 @@ def compare_testbeds(testbeds: list[Testbed], scenarios: list[Scenario], feel: F
     files["linkage"] = plot_linkages(labels, testbeds, out / "linkage.png")
     for sc in (scenarios if simulate else []):
         mine = [r for r in runs if r.scenario == sc.name]
-        slug = slugs[sc.name]
-        files[f"tracking_{sc.name}"] = plot_tracking(mine, out / f"tracking_{slug}.png", sc.name)
-        files[f"pressures_{sc.name}"] = plot_pressures(mine, out / f"pressures_{slug}.png",
+        stem = stems[sc.name]
+        files[f"tracking_{sc.name}"] = plot_tracking(mine, out / f"tracking_{stem}.png", sc.name)
+        files[f"pressures_{sc.name}"] = plot_pressures(mine, out / f"pressures_{stem}.png",
                                                        sc.name)
     return CompareResult(labels, rows, runs, files, md)
 
