@@ -378,6 +378,31 @@ def check_attachment_crcs(path: Path) -> None:
                 raise LogError(f"{path}:{name}: attachment CRC mismatch (the file is damaged)")
 
 
+def check_summary_crc(path: Path) -> None:
+    """Check the footer's CRC32 of the summary section (indexes that other MCAP tools
+    use; mcap's reader does not check it).  A file that does not end in the MCAP
+    magic (a killed run) has no footer to check."""
+    size = path.stat().st_size
+    footer = size - 8 - 29           # the footer record: opcode, length, 8 + 8 + 4 bytes
+    with open(path, "rb") as fh:
+        if footer < 8:
+            return
+        fh.seek(footer)
+        tail = fh.read()
+        if tail[-8:] != b"\x89MCAP0\r\n" or tail[0] != _FOOTER:
+            return
+        summary_start, _, crc = struct.unpack("<QQI", tail[9:29])
+        start = summary_start or footer
+        if crc == 0:
+            return
+        if not 8 <= start <= footer:
+            raise LogError(f"{path}: damaged footer (summary offset {summary_start} outside "
+                           "the file)")
+        fh.seek(start)
+        if zlib.crc32(fh.read(size - 12 - start)) != crc:
+            raise LogError(f"{path}: summary CRC mismatch (the file's index is damaged)")
+
+
 def _records(path: Path, stream: bool):
     """Yield ('message', (channel id, topic, encoding, schema bytes), message),
     ('attachment', name, data) and ('metadata', name, dict), reading record by record
@@ -461,7 +486,7 @@ def _json_columns(payloads: list[bytes]) -> dict[str, np.ndarray]:
 
 def read_log(path: str | Path, *, stream: bool = False) -> LogData:
     """Read a log into arrays, checking every CRC it holds (chunks, data section,
-    attachments); any damage is a :class:`LogError` naming the log.
+    attachments, summary); any damage is a :class:`LogError` naming the log.
 
     ``stream=True`` reads a truncated file (a killed run) up to its last complete
     record.  A run stopped before its first sample reads as a log of 0 samples.
@@ -475,6 +500,7 @@ def read_log(path: str | Path, *, stream: bool = False) -> LogData:
         if fh.read(8) != b"\x89MCAP0\r\n":
             raise LogError(f"{path}: not an MCAP file (bad magic)")
     check_attachment_crcs(path)
+    check_summary_crc(path)
     by_channel: dict[int, tuple] = {}          # id → (topic, encoding, schema, payloads, times)
     attachments, metadata = {}, {}
     events = []
