@@ -78,6 +78,8 @@ def read_input_text(path: str | Path, *, kind: str, max_bytes: int = MAX_TOML_BY
             what = ("a FIFO" if stat.S_ISFIFO(mode) else "a socket" if stat.S_ISSOCK(mode)
                     else "a device")
             raise fail(f"is {what}, not a regular file")
+        if os.fstat(fd).st_size > max_bytes:
+            raise fail(f"larger than {max_bytes} bytes")
         with os.fdopen(os.dup(fd), "rb") as fh:
             data = fh.read(max_bytes + 1)   # a file growing while read stops here too
     except OSError as err:
