@@ -394,3 +394,24 @@ def test_a_damaged_summary_json_beside_a_log_is_one_line(clean_log, tmp_path):
     one_line_error(cli("inspect", path), "summary.json")
     (tmp_path / "summary.json").write_text("{")
     one_line_error(cli("inspect", path), "summary.json")
+
+
+@pytest.mark.parametrize("controller", ["pid", "feedback-linearization"])
+def test_the_checked_attachments_of_every_controller_read_back(tmp_path, controller):
+    """The stricter reading of params.toml accepts what every closed-loop controller's run
+    writes (the options checked against its configuration dataclass)."""
+    from bbw_mj.runs.spec import RunSpec
+    spec = RunSpec.for_setting(load_testbed("reference"), load_feel_profile("conventional"),
+                               BUILTIN["fast-apply"], controller=controller,
+                               setting="realistic", duration=0.05)
+    params, scenario = spec.to_tables()
+    path = tmp_path / "run.mcap"
+    sink = McapSink(path, units=CHANNELS, metadata={}, attachments={
+        "params.toml": ("application/toml", tomli_w.dumps(params).encode()),
+        "scenario.toml": ("application/toml", tomli_w.dumps(scenario).encode())})
+    sink.start({"control_period": 1e-4, "duration": 0.05})
+    sink.finish("interrupted")
+    back = spec_from_log(path)
+    assert back.to_tables() == (params, scenario)
+    assert (back.testbed, back.controller_model, back.sensors, back.controller) == \
+        (spec.testbed, spec.controller_model, spec.sensors, spec.controller)

@@ -46,6 +46,10 @@ def _coerce(value: Any, tp: Any, name: str) -> Any:
             raise ParameterError(name, value, f"an array of {_type_name(item)}",
                                  "wrong type")
         return tuple(_coerce(v, item, f"{name}[{i}]") for i, v in enumerate(value))
+    if tp is tuple:              # an untyped tuple (e.g. of pairs): its class checks the items
+        if not isinstance(value, list):
+            raise ParameterError(name, value, "an array", "wrong type")
+        return tuple(tuple(v) if isinstance(v, list) else v for v in value)
     if tp is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise ParameterError(name, value, "a number", "wrong type")
