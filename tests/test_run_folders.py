@@ -647,16 +647,20 @@ def test_compare_on_a_full_disk_gives_one_line_and_a_partial_marker(tmp_path, mo
 def test_readers_of_a_partial_run_without_samples_give_one_line(earlier_run, tmp_path, capsys,
                                                                size):
     """A run killed before its first chunk: the log holds the header (and maybe the
-    attachments) only; inspect shows it, export/plot/report say what is missing."""
+    attachments) only; inspect shows it, export writes the header alone (as for any log
+    of 0 samples), plot/report say what is missing."""
     partial = tmp_path / "run.mcap.partial"
     partial.write_bytes((earlier_run / "run.mcap").read_bytes()[:size])
     assert main(["inspect", str(partial)]) == 0
     assert "status: unfinished" in capsys.readouterr().out
-    for cmd in (["export", str(partial), "--csv", str(tmp_path / "x.csv")],
-                ["plot", str(partial)], ["report", str(partial)]):
+    assert main(["export", str(partial), "--csv", str(tmp_path / "x.csv")]) == 0
+    assert "(0 rows)" in capsys.readouterr().out
+    lines = (tmp_path / "x.csv").read_text().splitlines()
+    assert len(lines) == 2 and lines[0].startswith("#") and lines[1].startswith("time")
+    for cmd in (["plot", str(partial)], ["report", str(partial)]):
         assert main(cmd) == 2, cmd
         assert "partial run without samples" in one_line(capsys.readouterr().err), cmd
-    assert not (tmp_path / "x.csv").exists() and not (tmp_path / "report.html").exists()
+    assert not (tmp_path / "report.html").exists()
 
 
 @settings(max_examples=60, deadline=None)

@@ -58,10 +58,11 @@ def register(sub) -> None:
 def cmd_inspect(args) -> int:
     from bbw_mj.runs.outdir import read_summary
     log = _read(args)
-    print(f"log: {log.path}  status: {log.status}")
+    print(f"log: {log.path}  status: {log.status}  samples: {log.samples}")
     for group, fields in log.topics.items():      # /sample's groups, /controller
         t = fields["time"]
-        print(f"  {group:<14} {len(t):>8} samples  t = {t[0]:.4f} … {t[-1]:.4f} s  "
+        span = f"t = {t[0]:.4f} … {t[-1]:.4f} s" if len(t) else "no time range"
+        print(f"  {group:<14} {len(t):>8} samples  {span}  "
               f"fields: {', '.join(k for k in fields if k != 'time')}")
     for name, md in log.metadata.items():
         print(f"  metadata {name}: " + ", ".join(f"{k}={v}" for k, v in md.items()))
@@ -85,27 +86,37 @@ def cmd_inspect(args) -> int:
 
 
 def cmd_export(args) -> int:
-    from bbw_mj.logs.tables import write_export_csv
-    ch = _read(args, "samples").channels()
+    """CSV of the log's channels; a log of 0 samples gives the header alone (0 rows)."""
+    import numpy as np
+
+    from bbw_mj.logs.tables import EXPORT_COLUMNS, write_export_csv
+    log = _read(args)
+    names = [c for _, c, _ in EXPORT_COLUMNS]
+    ch = log.require(names) if log.samples else {c: np.empty(0) for c in names}
     rows = write_export_csv(ch, args.csv, source=str(args.log))
     print(f"wrote {args.csv} ({rows} rows)")
     return 0
 
 
 def cmd_plot(args) -> int:
-    import tomllib
-
-    from bbw_mj.feel.profile import feel_profile_from_toml_table
+    from bbw_mj.loop.channels import CHANNELS
     from bbw_mj.plots.review import review_plots
+    from bbw_mj.runs.spec import spec_from_log
     log = _read(args, "samples and parameters")
-    params = tomllib.loads(log.params_toml)
-    profile = feel_profile_from_toml_table(params["feel"])
+    spec = spec_from_log(log)            # the attachments, checked as parameter files are
+    _need_samples(log, "plots")
     out = Path(args.out) if args.out else Path(args.log).parent
-    written = review_plots(log.channels(), profile, out,
-                           title=f"{params['run']['controller']}")
+    written = review_plots(log.require(CHANNELS), spec.feel, out, title=spec.controller)
     for k, v in written.items():
         print(f"  {k}: {v}")
     return 0
+
+
+def _need_samples(log, what: str) -> None:
+    from bbw_mj.logs.mcap import LogError
+    if log.samples == 0:
+        raise LogError(f"{log.path}: 0 samples (the run stopped before its first sample); "
+                       f"no {what}")
 
 
 def cmd_report(args) -> int:

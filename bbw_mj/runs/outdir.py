@@ -39,6 +39,7 @@ from bbw_mj.logs.atomic import write_atomic
 
 LOCK = ".bbw-mj.lock"
 MARKER = ".bbw-mj.json"
+SUMMARY_MAX_BYTES = 16 << 20   # bytes: a summary.json larger than this is not one of ours
 #: Prefix of the staging folders a writer fills before renaming their files into place.
 STAGING = ".bbw-mj-staging-"
 #: Files each kind writes (removed on overwrite with the marker's list; the only
@@ -322,17 +323,18 @@ def is_partial_log(path) -> bool:
 def read_summary(folder) -> tuple[dict | None, str | None]:
     """(summary, None) of ``folder/summary.json``; (None, None) when there is none;
     (None, problem) when it is empty, not JSON or not an object (one line)."""
+    from bbw_mj.params.files import read_input_text
     path = Path(folder) / "summary.json"
-    try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
+    if not path.exists() and not path.is_symlink():
         marker = _read_json(Path(folder) / MARKER)
         if marker is not None and marker.get("state") == "partial":
             return None, f"none: {folder} holds a partial {marker.get('kind', 'run')} " \
                          "(its writer was killed or failed)"
         return None, None
-    except (OSError, UnicodeDecodeError) as err:
-        return None, f"{path} unreadable ({getattr(err, 'strerror', None) or err})"
+    try:                 # a regular file of bounded size (not a FIFO, device or folder)
+        text = read_input_text(path, kind="JSON file", max_bytes=SUMMARY_MAX_BYTES)
+    except BbwError as err:
+        return None, f"{path} unreadable ({err}); metrics not shown"
     if not text.strip():
         return None, f"{path} is empty (its writer failed); metrics not shown"
     try:
