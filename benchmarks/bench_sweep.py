@@ -5,7 +5,7 @@ Run: ``python benchmarks/bench_sweep.py [--cases 8] [--duration 0.2] [--repeat 2
 * closed loop: ``--cases`` cases of fast-apply (``--duration`` s each, the model's
   default physics step) on a local pool of 1 and of 2 worker processes, and on 2
   threads of this process (``make_executor(threads=2)``); the pools
-  are started and warmed (imports and the compiled callbacks done) before the clock starts, so the figure is
+  are started and warmed (imports, the compiled callbacks and the compiled loop loaded) before the clock starts, so the figure is
   the steady rate a long sweep sees.  The speed-up should approach 2 on 2 idle
   cores.
 * per-case overhead of the Dask path: the same quasi-static cases (about 4 ms
@@ -36,8 +36,8 @@ from bbw_mj.studies.sweep.runner import run_sweep
 
 
 def _warm(seconds: float = 0.0) -> int:
-    """Import what a case needs and compile the native callbacks (0.8 s once per
-    process), then hold the worker (so each worker gets one)."""
+    """Import what a case needs, compile the native callbacks and load the compiled loop
+    (a 2 ms run; about 0.7 s once per process), then hold the worker (so each worker gets one)."""
     import os
 
     import bbw_mj.loop.channels  # noqa: F401
@@ -45,7 +45,10 @@ def _warm(seconds: float = 0.0) -> int:
     from bbw_mj.rig import plant_native
     if plant_native.available():
         plant_native.callbacks()            # compiles them once per process
-    time.sleep(seconds)
+    from bbw_mj import RunSpec, load_feel_profile, load_scenario, load_testbed
+    RunSpec.for_setting(load_testbed("reference"), load_feel_profile("conventional"),
+                        load_scenario("fast-apply"), duration=0.002).simulate(record=False)
+    time.sleep(seconds)                     # (the compiled loop loaded from numba's cache)
     return os.getpid()
 
 
