@@ -1,4 +1,4 @@
-"""Names, parameter files and logs as untrusted input (docs/reliability-inputs.md).
+"""Names, parameter files and logs as untrusted input (docs/reliability.md).
 
 A word is always the built-in; parameter files must be regular files under a size
 limit; names that become paths stay one safe component; a damaged, hand-edited,
