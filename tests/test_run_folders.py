@@ -687,3 +687,94 @@ def test_inspect_with_a_missing_empty_or_corrupt_summary(earlier_run, tmp_path, 
     assert "status: ok" in o and "Traceback" not in o
     if content in (b"", b"{", b"[1, 2]"):
         assert "metrics not shown" in o
+
+
+# -- a refused input leaves the folder as it was ------------------------------------------
+
+def test_a_scenario_refused_by_execute_leaves_no_folder_behind(tmp_path, reference_testbed):
+    """The bounds are checked before the folder is claimed: no 'partial' marker that
+    would refuse the next run into it."""
+    from bbw_mj.errors import ParameterError
+    from bbw_mj.params.scenarios import Scenario
+    fast = Scenario("fast", 0.05, "sine", sine=(100.0, 50.0, 6000.0, 0.0))
+    spec = RunSpec(testbed=reference_testbed, feel=load_feel_profile("conventional"),
+                   scenario=fast)
+    with pytest.raises(ParameterError, match="Nyquist"):
+        execute(spec, tmp_path / "new", plots=False)
+    assert not (tmp_path / "new").exists()
+    (tmp_path / "mine").mkdir()
+    (tmp_path / "mine" / "notes.txt").write_text("user's")
+    with pytest.raises(ParameterError, match="Nyquist"):
+        execute(spec, tmp_path / "mine", plots=False)
+    assert sorted(p.name for p in (tmp_path / "mine").iterdir()) == ["notes.txt"]
+    out = execute(quick_spec(reference_testbed), tmp_path / "mine", plots=False)
+    assert out.status == "ok"
+
+
+def test_a_body_refused_after_the_claim_unclaims_a_fresh_folder(tmp_path):
+    """A command that fails inside its claimed folder before writing a file (compare's
+    late input checks) leaves no marker; one that wrote its files leaves them marked."""
+    for written in (False, True):
+        folder = tmp_path / f"c{written}"
+        with pytest.raises(ValueError):
+            with outdir.claim(folder, "compare") as of:
+                assert (folder / MARKER).exists() and of.files == []
+                if written:
+                    (folder / "compare.csv").write_text("a,b\n")
+                raise ValueError("late input error")
+        if written:
+            marker = json.loads((folder / MARKER).read_text())
+            assert marker["state"] == "partial" and marker["files"] == ["compare.csv"]
+            with pytest.raises(OutputFolderError, match="earlier compare output"):
+                outdir.preflight(folder, "compare")
+        else:
+            assert not folder.exists()
+            outdir.preflight(folder, "compare")
+
+
+def test_a_symlinked_lock_is_refused_and_its_target_untouched(tmp_path):
+    victim = tmp_path / "victim.txt"
+    victim.write_text("precious")
+    folder = tmp_path / "out"
+    folder.mkdir()
+    (folder / LOCK).symlink_to(victim)
+    for call in (lambda: outdir.preflight(folder, "run"),
+                 lambda: outdir.claim(folder, "run").__enter__()):
+        with pytest.raises(OutputFolderError, match="symbolic link"):
+            call()
+    assert victim.read_text() == "precious"
+
+
+def test_a_preflight_probe_does_not_make_a_writer_fail(tmp_path):
+    """check_lock takes a shared lock for an instant; a writer arriving then waits it out."""
+    import fcntl
+    import threading
+    folder = tmp_path / "out"
+    folder.mkdir()
+    (folder / LOCK).write_text("{}")
+    fd = os.open(folder / LOCK, os.O_RDONLY)
+    fcntl.flock(fd, fcntl.LOCK_SH)
+    threading.Timer(0.03, lambda: os.close(fd)).start()      # the probe ends after 30 ms
+    lock = outdir.acquire_lock(folder, "test")
+    lock.release()
+
+
+def test_a_run_does_not_overwrite_a_sweeps_case_folders(tmp_path):
+    folder = tmp_path / "s"
+    (folder / "cases").mkdir(parents=True)
+    (folder / "cases" / "abc.json").write_text("{}")
+    (folder / "sweep.json").write_text("{}")
+    with pytest.raises(OutputFolderError, match="cases/"):
+        outdir.preflight(folder, "run", overwrite=True)
+    assert (folder / "cases" / "abc.json").exists() and (folder / "sweep.json").exists()
+
+
+def test_run_from_a_partial_log(tmp_path, reference_testbed):
+    """run --from takes a killed run's log as the other readers do."""
+    from bbw_mj.runs.spec import spec_from_log
+    out = execute(quick_spec(reference_testbed), tmp_path / "a", plots=False)
+    partial = tmp_path / "b" / "run.mcap.partial"
+    partial.parent.mkdir()
+    raw = out.log.read_bytes()
+    partial.write_bytes(raw[:len(raw) * 3 // 4])
+    assert spec_from_log(partial).to_tables() == spec_from_log(out.log).to_tables()

@@ -204,8 +204,14 @@ def test_every_kind_stays_below_the_control_nyquist(tmp_path):
     assert "5000 Hz" in str(err.value)
     check_scenario(sc, 1e-5)                        # 100 kHz control: 50 kHz Nyquist
     dense = write(tmp_path, "dense.csv", "time_s,force_N\n0,0\n0.00005,10\n1,10\n")
-    with pytest.raises(ParameterError, match=r"dense.csv: field 'times'.*intervals > 0.0001 s"):
+    with pytest.raises(ParameterError, match=r"dense.csv: field 'times'.*intervals >= 0.0001 s"):
         check_scenario(load_scenario(dense), PERIOD)
+    # a trace logged at the control rate (times with their rounding) is what the loop samples
+    rows = "".join(f"{k * 1e-3!r},{10.0 * (k % 7)}\n" for k in range(1001))
+    logged = write(tmp_path, "logged.csv", "time_s,force_N\n" + rows)
+    check_scenario(load_scenario(logged), 1e-3)
+    with pytest.raises(ParameterError, match="times"):
+        check_scenario(load_scenario(logged), 1e-3 * (1 + 1e-6))
     steps = Scenario("steps", 1.0, "ramps", (0.0, 0.1, 0.10005), (0.0, 0.0, 100.0))
     with pytest.raises(ParameterError, match="times"):
         check_scenario(steps, PERIOD)

@@ -147,7 +147,7 @@ def _cmd_run(args, folder, overwrite) -> int:
               file=sys.stderr)
     progress = LoopProgress() if show_progress(args) else None
     out = execute(spec, folder, progress=progress, plots=not args.no_plots,
-                  argv=["bbw-mj", *args.argv], overwrite=overwrite)
+                  argv=["bbw-mj", *args.argv], overwrite=overwrite, problems=problems)
     m = out.metrics
     rows = [
         ("scenario / controller", f"{spec.scenario.name} / {spec.controller}", ""),

@@ -261,12 +261,19 @@ def simulate(testbed: Testbed, profile, scenario: Scenario, controller, *,
         status, message = "error", f"{type(err).__name__}: {err}"
         raise
     finally:
-        for text in mj_messages:         # at the time MuJoCo stopped (the text has its own)
-            for sink in sinks:
-                if hasattr(sink, "warning"):
-                    sink.warning(float(data.time), f"MuJoCo: {text}")
+        failed = None                    # every sink is finished, whatever fails first
         for sink in sinks:
-            sink.finish(status, message)
+            try:
+                for text in mj_messages if hasattr(sink, "warning") else ():
+                    sink.warning(float(data.time), f"MuJoCo: {text}")  # (at MuJoCo's stop)
+            except Exception as err:     # noqa: BLE001 - finish it all the same
+                failed = failed or err
+            try:
+                sink.finish(status, message)
+            except Exception as err:     # noqa: BLE001
+                failed = failed or err
+        if failed is not None:
+            raise failed
     warnings = warning_counts(data)
     info["status"] = status
     # Wall-clock profile of the run (not logged: logs hold only simulation results).

@@ -214,18 +214,21 @@ def check_scenario(scenario: "Scenario", control_period: float | None = None,
                                  "beyond any driver", where)
         gaps = np.diff(np.asarray(scenario.times, dtype=float))
         field, f_max = "times", (0.5 / gaps.min() if gaps.size else 0.0)
-    nyquist = None if control_period is None else 0.5 / control_period
-    if nyquist is not None and f_max >= nyquist:
-        rate = f"the control rate {1 / control_period:g} Hz"
-        if field == "sine":
-            raise ParameterError("sine[2] (frequency)", f_max,
-                                 f"0 < frequency < {nyquist:g} Hz, half {rate}",
-                                 "at or above the control Nyquist", where)
-        raise ParameterError("times", f"{0.5 / f_max:g} s between two points",
-                             f"intervals > {control_period:g} s, one control period "
-                             f"(frequencies below {nyquist:g} Hz, half {rate})",
-                             f"content up to {f_max:g} Hz, at or above the control Nyquist",
-                             where)
+    if control_period is None:
+        return scenario
+    nyquist = 0.5 / control_period
+    rate = f"the control rate {1 / control_period:g} Hz"
+    if field == "sine" and f_max >= nyquist:
+        raise ParameterError("sine[2] (frequency)", f_max,
+                             f"0 < frequency < {nyquist:g} Hz, half {rate}",
+                             "at or above the control Nyquist", where)
+    # a ramp or a trace step over one control period is the finest the loop samples
+    # (a trace logged at the control rate); 1e-9 relative absorbs the times' rounding
+    if field == "times" and gaps.size and gaps.min() < control_period * (1.0 - 1e-9):
+        raise ParameterError("times", f"{gaps.min():.9g} s between two points",
+                             f"intervals >= {control_period:g} s, one control period "
+                             f"(content up to the Nyquist {nyquist:g} Hz, half {rate})",
+                             f"content up to {f_max:.6g} Hz, above the control Nyquist", where)
     return scenario
 
 

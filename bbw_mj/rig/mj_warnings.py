@@ -47,7 +47,7 @@ def collected_warnings(messages: list | None = None):
     try:
         yield messages
     finally:
-        stack.remove(messages)
+        del stack[next(i for i in reversed(range(len(stack))) if stack[i] is messages)]
 
 
 def warning_counts(data) -> dict[str, int]:

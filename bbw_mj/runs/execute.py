@@ -86,7 +86,8 @@ class _GuardedSink:
 
 
 def execute(spec: RunSpec, out: str | Path, *, progress=None, plots: bool = True,
-            argv=None, log_name: str = "run.mcap", overwrite: bool = False) -> RunOutput:
+            argv=None, log_name: str = "run.mcap", overwrite: bool = False,
+            problems=None) -> RunOutput:
     """Run ``spec``; write ``run.mcap``, ``summary.json`` and the plots into ``out``.
 
     ``out`` must not hold another output unless ``overwrite`` (its files are then
@@ -99,13 +100,20 @@ def execute(spec: RunSpec, out: str | Path, *, progress=None, plots: bool = True
     :class:`~bbw_mj.runs.endings.Interrupted` carrying the signal) or an error finishes
     the log with the diagnostic and is recorded in ``summary.json``, then re-raised;
     an OS error is raised as :class:`~bbw_mj.runs.outdir.OutputIOError`.
+
+    The scenario's bounds and the validity guard (``problems``: the list of
+    :func:`bbw_mj.runs.validity.check_run`, computed here when not given) are
+    checked before the folder is touched: a refused input leaves it as it was.
     """
+    from bbw_mj.runs.validity import check_run
+    if problems is None:
+        problems = check_run(spec)
     command = " ".join(argv) if argv else "bbw_mj.execute"
     with claim(out, "run", overwrite=overwrite, command=command) as folder:
-        return _execute(spec, folder, progress, plots, argv, log_name)
+        return _execute(spec, folder, progress, plots, argv, log_name, problems)
 
 
-def _execute(spec, folder, progress, plots, argv, log_name) -> RunOutput:
+def _execute(spec, folder, progress, plots, argv, log_name, problems) -> RunOutput:
     from bbw_mj.errors import SimulationDiverged
     from bbw_mj.logs.atomic import write_atomic
     from bbw_mj.logs.mcap import McapSink
@@ -127,7 +135,7 @@ def _execute(spec, folder, progress, plots, argv, log_name) -> RunOutput:
     folder.add(partial.name, log_path.name, "summary.json")
     sink = _GuardedSink(McapSink(partial, units=CHANNELS, attachments=attachments,
                                  metadata=provenance(spec.sensors.seed, argv)), partial)
-    guard = RunGuard(spec, sink)         # validity warnings into /events and the summary
+    guard = RunGuard(spec, sink, problems)   # validity warnings into /events and the summary
     sinks = [sink, guard] + ([progress] if progress is not None else [])
     status, message, metrics, signum, failure = "ok", "", {}, None, None
     result, written, staging = None, {}, None

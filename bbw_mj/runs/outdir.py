@@ -25,11 +25,13 @@ system, I/O error) into one line naming the operation and the path.
 from __future__ import annotations
 
 import contextlib
+import errno
 import fcntl
 import json
 import os
 import shutil
 import socket
+import stat
 import sys
 import time
 from pathlib import Path
@@ -50,9 +52,14 @@ LEGACY = {
             "pressures_valve.png"),
     "compare": ("compare.csv", "compare.md", "pedal_ratio.png", "linkage.png",
                 "tracking_*.png", "pressures_*.png"),
-    "sweep": ("sweep.toml", "sweep.json", "results.csv"),
-    "optimize": ("optimize.toml", "optimize.json", "history.csv", "best_testbed.toml"),
+    "sweep": ("sweep.toml", "sweep.json", "results.csv", "results.parquet", "ranking.csv",
+              "ranking.png", "maps.png"),
+    "optimize": ("optimize.toml", "optimize.json", "history.csv", "best_testbed.toml",
+                 "convergence.png"),
 }
+#: Subfolders a kind writes (case records, per-case run folders): never removed by
+#: another kind's --overwrite, which refuses such a folder instead.
+SUBFOLDERS = {"sweep": ("cases", "logs"), "optimize": ("cases", "logs")}
 #: Which legacy file identifies an earlier output of each kind.
 _SIGNATURE = {"run": ("summary.json", "run.mcap", "run.mcap.partial"),
               "compare": ("compare.csv",), "sweep": ("sweep.json", "results.csv"),
@@ -148,17 +155,36 @@ class Lock:
             self.fd = None
 
 
+def _flock_retrying(fd: int, attempts: int = 20, wait_s: float = 0.005) -> None:
+    """LOCK_EX|LOCK_NB, retried over ~0.1 s; BlockingIOError if still held."""
+    for i in range(attempts):
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            return
+        except BlockingIOError:
+            if i == attempts - 1:
+                raise
+            time.sleep(wait_s)
+
+
 def acquire_lock(folder: Path, command: str) -> Lock:
     """Take ``folder``'s lock; raise :class:`FolderBusy` when another process holds it
     (or a lock of another host is there); a stale lock is taken over, with a message."""
     lock = folder / LOCK
     for _ in range(50):
         try:
-            fd = os.open(lock, os.O_RDWR | os.O_CREAT, 0o644)
+            fd = os.open(lock, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW, 0o644)
         except OSError as err:
+            if err.errno == errno.ELOOP:
+                raise OutputFolderError(f"{lock} is a symbolic link, not a bbw-mj lock; "
+                                        "remove it or choose another --out") from None
             raise io_error("create the lock file", lock, err) from None
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        if not stat.S_ISREG(os.fstat(fd).st_mode):
+            os.close(fd)
+            raise OutputFolderError(f"{lock} is not a regular file, not a bbw-mj lock; "
+                                    "remove it or choose another --out")
+        try:          # a preflight's brief shared probe (check_lock) is not a writer:
+            _flock_retrying(fd)                                   # wait it out
         except BlockingIOError:
             owner = _owner_of(fd)
             os.close(fd)
@@ -196,11 +222,18 @@ def check_lock(folder: Path) -> None:
     """Raise :class:`FolderBusy` when ``folder``'s lock is held now (changes nothing)."""
     lock = folder / LOCK
     try:
-        fd = os.open(lock, os.O_RDONLY)
+        fd = os.open(lock, os.O_RDONLY | os.O_NOFOLLOW | os.O_NONBLOCK)
     except FileNotFoundError:
         return
     except OSError as err:
+        if err.errno == errno.ELOOP:
+            raise OutputFolderError(f"{lock} is a symbolic link, not a bbw-mj lock; "
+                                    "remove it or choose another --out") from None
         raise io_error("read the lock file", lock, err) from None
+    if not stat.S_ISREG(os.fstat(fd).st_mode):
+        os.close(fd)
+        raise OutputFolderError(f"{lock} is not a regular file, not a bbw-mj lock; "
+                                "remove it or choose another --out")
     try:
         owner = _owner_of(fd)
         try:
@@ -363,6 +396,12 @@ def _refuse_earlier(folder: Path, kind: str, overwrite: bool):
         raise OutputFolderError(
             f"{folder} holds an earlier {found[0]} output (state: {found[1].get('state', '?')}); "
             "pass --overwrite to replace it or choose another --out")
+    kept = [n for n in SUBFOLDERS.get(found[0], ()) if (folder / n).is_dir()]
+    if found[0] != kind and kept:
+        raise OutputFolderError(
+            f"{folder} holds an earlier {found[0]} output with its folders "
+            f"{', '.join(n + '/' for n in kept)}, which a {kind} does not replace; "
+            "choose another --out (or remove that output first)")
     return found
 
 
@@ -392,11 +431,13 @@ def claim(out, kind: str, *, overwrite: bool = False, command: str = "bbw-mj"):
     folder = check_out_arg(out)
     if folder.exists() and not folder.is_dir():
         raise OutputFolderError(f"--out {folder} is a file, not a folder")
+    created = not folder.exists()
     try:
         folder.mkdir(parents=True, exist_ok=True)
     except OSError as err:
         raise io_error("create the output folder", folder, err) from None
     lock = acquire_lock(folder, command)
+    fresh = None                         # the claim of a folder that held no output
     try:
         found = _refuse_earlier(folder, kind, overwrite)
         of = OutputFolder(folder, kind, lock, command)
@@ -413,7 +454,22 @@ def claim(out, kind: str, *, overwrite: bool = False, command: str = "bbw-mj"):
         previous = earlier_output(folder)
         if previous is not None and previous[0] == kind and kind in RESUMABLE:
             of.files = [n for n in previous[1].get("files", []) if isinstance(n, str)]
+        fresh = of if found is None and previous is None else None
         of._write_marker()
         yield of
+    except BaseException:
+        if fresh is not None and not fresh.files:
+            written = _expand(folder, LEGACY[kind]) + [
+                n for n in SUBFOLDERS.get(kind, ()) if (folder / n).is_dir()]
+            if written:                  # files it wrote without listing them: say partial
+                with contextlib.suppress(OutputIOError):
+                    fresh.add(*written)
+            else:   # refused before it wrote a file (a bad input found late, an interrupt):
+                with contextlib.suppress(OSError):   # the folder is left as it was, not
+                    (folder / MARKER).unlink()        # "partial" and blocking the next
+        raise
     finally:
         lock.release()
+        if created and fresh is not None and not fresh.files and not (folder / MARKER).exists():
+            with contextlib.suppress(OSError):
+                folder.rmdir()           # only if empty

@@ -93,8 +93,15 @@ class RunSpec:
                                self.control_period, **self.controller_config)
 
     def simulate(self, *, sinks=(), record: bool = True):
-        """Run the case in the loop (:func:`bbw_mj.loop.simulate.simulate`); a SimResult."""
+        """Run the case in the loop (:func:`bbw_mj.loop.simulate.simulate`); a SimResult.
+
+        The scenario's bounds at this control rate are checked first
+        (:func:`bbw_mj.params.scenarios.check_scenario`), so every way of running a
+        spec (``bbw-mj run``, a sweep case with or without its log, compare,
+        optimize) accepts and refuses the same scenarios."""
         from bbw_mj.loop.simulate import simulate
+        from bbw_mj.params.scenarios import check_scenario
+        check_scenario(self.scenario, self.control_period)
         return simulate(self.testbed, self.feel, self.scenario, self.build_controller(),
                         control_period=self.control_period, physics_step=self.physics_step,
                         sensors=self.sensors, duration=self.duration,
@@ -199,8 +206,8 @@ def spec_from_log(log) -> RunSpec:
     the log and the attachment, e.g. ``runs/a/run.mcap:params.toml``.
     """
     from bbw_mj.logs.mcap import LogData, read_log
-    if not isinstance(log, LogData):
-        log = read_log(log)
+    if not isinstance(log, LogData):     # a partial run's log (*.partial) is read as a stream
+        log = read_log(log, stream=str(log).endswith(".partial"))
     where = f"{log.path}:params.toml"
     scenario_where = f"{log.path}:scenario.toml"
     params = parse_toml(log.attachment_text("params.toml"), where)
