@@ -276,14 +276,13 @@ def fl_reset(params, state, t, phi, p1, p2, pad_force, s, v, a, j):
 
 
 @jit
-def fl_update(params, state, out, t, phi, p1, p2, pad_force, sd, vd, ad, jd):
-    """One control step (eqs. 8–18): (valve, unsaturated U); ``out`` gets :data:`TERMS`.
-
-    Measurement (t, φ, p1, p2, F_p) and the reference's piston (s, ṡ, s̈, s⃛) as scalars.
-    """
+def fl_observe(params, state, phi, p1, p2, pad_force):
+    """The estimator of one sample, from the measurement alone: the (ŝ, v̂, d̂) observer
+    predicted with the last acceleration (model + disturbance) and corrected with
+    s_k(φ), then the model acceleration (eq. 2') at the new v̂.  Writes the state's
+    S_S_HAT … S_A_MODEL; returns (ŝ, v̂, â, d̂, m, m', m'')."""
     T = params[P_PERIOD]
     s_meas = kin_piston_position(params[P_KIN:], phi)
-    # Observer: predict with the last acceleration (model + disturbance), correct with s_meas.
     s_hat0, v_hat0, d_hat0 = state[S_S_HAT], state[S_V_HAT], state[S_D_HAT]
     a_prev = state[S_A_MODEL] + d_hat0
     s_pred = s_hat0 + T * v_hat0 + 0.5 * T * T * a_prev
@@ -292,11 +291,27 @@ def fl_update(params, state, out, t, phi, p1, p2, pad_force, sd, vd, ad, jd):
     s_hat = s_pred + params[P_L1] * r
     v_hat = v_pred + params[P_L2] * r
     d_hat = d_hat0 + params[P_L3] * r
-    _, dF = derivative_filter_step(params[P_FORCE_FILTER:P_FORCE_FILTER + 8],
-                                   state[S_FORCE_FILTER:S_FORCE_FILTER + 3], pad_force)
     m, m_s, m_ss = fl_mass_terms(params, phi)
     a_model = fl_acceleration(params, phi, v_hat, p1, p2, pad_force, m, m_s)
     a_hat = a_model + d_hat
+    state[S_S_HAT] = s_hat
+    state[S_V_HAT] = v_hat
+    state[S_A_HAT] = a_hat
+    state[S_D_HAT] = d_hat
+    state[S_A_MODEL] = a_model
+    return s_hat, v_hat, a_hat, d_hat, m, m_s, m_ss
+
+
+@jit
+def fl_update(params, state, out, t, phi, p1, p2, pad_force, sd, vd, ad, jd):
+    """One control step (eqs. 8–18): (valve, unsaturated U); ``out`` gets :data:`TERMS`.
+
+    Measurement (t, φ, p1, p2, F_p) and the reference's piston (s, ṡ, s̈, s⃛) as scalars.
+    """
+    s_hat, v_hat, a_hat, d_hat, m, m_s, m_ss = fl_observe(params, state, phi, p1, p2,
+                                                          pad_force)
+    _, dF = derivative_filter_step(params[P_FORCE_FILTER:P_FORCE_FILTER + 8],
+                                   state[S_FORCE_FILTER:S_FORCE_FILTER + 3], pad_force)
     e0, e1, e2 = sd - s_hat, vd - v_hat, ad - a_hat
     v_cmd = jd + params[P_K2] * e2 + params[P_K1] * e1 + params[P_K0] * e0   # eq. (17)
     # Sample-and-hold (and valve lag) compensation: the held command acts on average
@@ -308,11 +323,6 @@ def fl_update(params, state, out, t, phi, p1, p2, pad_force, sd, vd, ad, jd):
     a_eff = a_hat + tau * v_cmd
     U, N, branch = fl_inverse(params, phi, s_eff, v_eff, a_eff, p1, p2, pad_force, dF, v_cmd,
                               vd, ad, m, m_s, m_ss, out)
-    state[S_S_HAT] = s_hat
-    state[S_V_HAT] = v_hat
-    state[S_A_HAT] = a_hat
-    state[S_D_HAT] = d_hat
-    state[S_A_MODEL] = a_model
     out[T_JERK_COMMAND] = v_cmd
     out[T_VALVE_NUMERATOR] = N
     out[T_BRANCH] = branch

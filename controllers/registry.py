@@ -49,6 +49,14 @@ def _pid(model_testbed, period, **options):
     return PidController(model_testbed, period, PidConfig(**options), gains=gains)
 
 
+def _state_feedback(model_testbed, period, **options):
+    from controllers.state_feedback import StateFeedbackController
+    from controllers.state_feedback_tuning import StateFeedbackConfig
+    gains = options.pop("gains", None)
+    return StateFeedbackController(model_testbed, period, StateFeedbackConfig(**options),
+                                   gains=gains)
+
+
 def _open_loop(model_testbed, period, **options):
     from controllers.open_loop import OpenLoopValve
     return OpenLoopValve(period, **options)
@@ -60,6 +68,9 @@ REGISTRY: dict[str, ControllerEntry] = {e.name: e for e in (
                     _feedback_linearization, True, _feedback_linearization_plant_options),
     ControllerEntry("pid", "PI(D) on the piston position with velocity feed-forward (baseline)",
                     _pid, True),
+    ControllerEntry("state-feedback", "linear state feedback on position, velocity and load "
+                    "pressure, pole placement (baseline with the pressure sensors)",
+                    _state_feedback, True),
     ControllerEntry("open-loop", "plays a valve-command program (options: program=)",
                     _open_loop, False),
 )}
@@ -83,7 +94,8 @@ def make_controller(name: str, model_testbed, period: float, **options):
     """A controller by ``name`` for control period ``period`` (s) and its own testbed model.
 
     Options: 'feedback-linearization' → fields of FeedbackLinearizationConfig;
-    'pid' → fields of PidConfig, or ``gains=PidGains(...)``; 'open-loop' →
+    'pid' → fields of PidConfig, or ``gains=PidGains(...)``; 'state-feedback' →
+    fields of StateFeedbackConfig, or ``gains=StateFeedbackGains(...)``; 'open-loop' →
     ``program=`` (its model_testbed is ignored: it holds no model).
     """
     return controller_entry(name).build(model_testbed, period, **options)

@@ -188,6 +188,9 @@ def _config_class(controller: str):
     if controller == "pid":
         from controllers.pid_tuning import PidConfig
         return PidConfig
+    if controller == "state-feedback":
+        from controllers.state_feedback_tuning import StateFeedbackConfig
+        return StateFeedbackConfig
     return None
 
 
