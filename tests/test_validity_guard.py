@@ -91,7 +91,7 @@ def test_guard_warns_at_the_top_of_the_bulk_modulus_range(stiff_testbed):
     assert resolution_problems(stiff_testbed, dt, PERIOD)[1][0].kind == "control_rate"
     rate = float(by_kind["control_rate"].suggestion.split()[-1])
     assert mode.period_min * rate >= MIN_SAMPLES_PER_PERIOD
-    assert resolution_problems(stiff_testbed, dt / 4, 1 / rate)[1] == []
+    assert resolution_problems(stiff_testbed, dt, 1 / rate)[1] == []     # both suggestions together
 
 
 def test_suggested_steps_divide_the_control_period():

@@ -21,7 +21,7 @@ from bbw_mj.feel.profile import (
     feel_profile_from_toml_table,
     feel_profile_to_toml_table,
 )
-from bbw_mj.params.scenarios import Scenario, scenario_from_table
+from bbw_mj.params.scenarios import MAX_DURATION, Scenario, scenario_from_table
 from bbw_mj.params.sensors import SensorConfig
 from bbw_mj.params.testbed import Testbed
 from bbw_mj.loop.timing import LoopTiming
@@ -181,7 +181,7 @@ class _RunTable:
     controller: str = option("controller name", choices=CONTROLLERS)
     control_period: float = quantity("s", "control period", gt=0.0, le=0.1)
     physics_step: float = quantity("s", "physics step", gt=0.0, le=0.1)
-    duration: float = quantity("s", "simulated time", ge=0.0, le=3600.0)
+    duration: float = quantity("s", "simulated time", ge=0.0, le=MAX_DURATION)
 
     def __post_init__(self) -> None:
         check_fields(self)
