@@ -167,22 +167,32 @@ def _flock_retrying(fd: int, attempts: int = 20, wait_s: float = 0.005) -> None:
             time.sleep(wait_s)
 
 
+def _open_lock(lock: Path, flags: int, op: str) -> int:
+    """A descriptor of the lock file, never through a symbolic link and only of a regular
+    file (a user's file linked there is refused, not truncated); FileNotFoundError
+    passes through (no lock)."""
+    try:
+        fd = os.open(lock, flags | os.O_NOFOLLOW, 0o644)
+    except FileNotFoundError:
+        raise
+    except OSError as err:
+        if err.errno == errno.ELOOP:
+            raise OutputFolderError(f"{lock} is a symbolic link, not a bbw-mj lock; "
+                                    "remove it or choose another --out") from None
+        raise io_error(op, lock, err) from None
+    if not stat.S_ISREG(os.fstat(fd).st_mode):
+        os.close(fd)
+        raise OutputFolderError(f"{lock} is not a regular file, not a bbw-mj lock; "
+                                "remove it or choose another --out")
+    return fd
+
+
 def acquire_lock(folder: Path, command: str) -> Lock:
     """Take ``folder``'s lock; raise :class:`FolderBusy` when another process holds it
     (or a lock of another host is there); a stale lock is taken over, with a message."""
     lock = folder / LOCK
     for _ in range(50):
-        try:
-            fd = os.open(lock, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW, 0o644)
-        except OSError as err:
-            if err.errno == errno.ELOOP:
-                raise OutputFolderError(f"{lock} is a symbolic link, not a bbw-mj lock; "
-                                        "remove it or choose another --out") from None
-            raise io_error("create the lock file", lock, err) from None
-        if not stat.S_ISREG(os.fstat(fd).st_mode):
-            os.close(fd)
-            raise OutputFolderError(f"{lock} is not a regular file, not a bbw-mj lock; "
-                                    "remove it or choose another --out")
+        fd = _open_lock(lock, os.O_RDWR | os.O_CREAT, "create the lock file")
         try:          # a preflight's brief shared probe (check_lock) is not a writer:
             _flock_retrying(fd)                                   # wait it out
         except BlockingIOError:
@@ -222,18 +232,9 @@ def check_lock(folder: Path) -> None:
     """Raise :class:`FolderBusy` when ``folder``'s lock is held now (changes nothing)."""
     lock = folder / LOCK
     try:
-        fd = os.open(lock, os.O_RDONLY | os.O_NOFOLLOW | os.O_NONBLOCK)
+        fd = _open_lock(lock, os.O_RDONLY | os.O_NONBLOCK, "read the lock file")
     except FileNotFoundError:
         return
-    except OSError as err:
-        if err.errno == errno.ELOOP:
-            raise OutputFolderError(f"{lock} is a symbolic link, not a bbw-mj lock; "
-                                    "remove it or choose another --out") from None
-        raise io_error("read the lock file", lock, err) from None
-    if not stat.S_ISREG(os.fstat(fd).st_mode):
-        os.close(fd)
-        raise OutputFolderError(f"{lock} is not a regular file, not a bbw-mj lock; "
-                                "remove it or choose another --out")
     try:
         owner = _owner_of(fd)
         try:
