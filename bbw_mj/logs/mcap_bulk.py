@@ -52,6 +52,16 @@ def _internals(writer):
     return builder, stats, size, maybe_finalize
 
 
+def _add_span(record, count_field: str, t_min: int, t_max: int, count: int) -> None:
+    """Widen ``record``'s message time range to [t_min, t_max] (ns) and add ``count`` to
+    its ``count_field``, as add_message does for the chunk builder and the statistics
+    (the start time is the first message's when the count is 0)."""
+    first = getattr(record, count_field) == 0
+    record.message_start_time = t_min if first else min(record.message_start_time, t_min)
+    record.message_end_time = max(record.message_end_time, t_max)
+    setattr(record, count_field, getattr(record, count_field) + count)
+
+
 def record_block(log_time_ns: np.ndarray, payloads: list[tuple[int, np.ndarray]]) -> np.ndarray:
     """One structured row per sample: its messages' records in ``payloads`` order.
 
@@ -127,17 +137,7 @@ def add_rows(writer, log_time_ns: np.ndarray, payloads: list[tuple[int, np.ndarr
             stats.channel_message_counts[cid] += len(ks)
         t_min, t_max = min(segment_times), max(segment_times)
         count = last - pos + 1
-        if builder.num_messages == 0:
-            builder.message_start_time = t_min
-        else:
-            builder.message_start_time = min(builder.message_start_time, t_min)
-        builder.message_end_time = max(builder.message_end_time, t_max)
-        builder.num_messages += count
-        if stats.message_count == 0:
-            stats.message_start_time = t_min
-        else:
-            stats.message_start_time = min(stats.message_start_time, t_min)
-        stats.message_end_time = max(stats.message_end_time, t_max)
-        stats.message_count += count
+        _add_span(builder, "num_messages", t_min, t_max, count)      # the chunk's
+        _add_span(stats, "message_count", t_min, t_max, count)       # and the file's
         maybe_finalize()
         pos = last + 1
