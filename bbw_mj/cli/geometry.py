@@ -38,6 +38,21 @@ def _claim(args, kind: str, out):
                                 err) from None
 
 
+@contextlib.contextmanager
+def _study(args, kind: str, name: str):
+    """(claimed folder, its path, executor) of a sweep or an optimization: --out or
+    ``runs/KIND-NAME``, refused early if busy or occupied; the executor is shut down at
+    the end, whatever happens."""
+    out = args.out if args.out is not None else f"runs/{kind}-{name}"
+    _preflight(args, kind, out)          # the raw --out: an empty one is refused
+    with _claim(args, kind, out) as folder:
+        ex = _executor(args)
+        try:
+            yield folder, Path(out), ex
+        finally:
+            ex.shutdown(cancel_futures=True)
+
+
 def _commit(folder, files: dict) -> None:
     """Record the files the command wrote (inside the folder) and mark it complete."""
     names = [Path(p).name for p in files.values() if Path(p).parent == folder.path]
@@ -122,17 +137,11 @@ def cmd_compare(args) -> int:
 def cmd_sweep(args) -> int:
     from bbw_mj.studies.sweep.runner import run_sweep
     d = _definition(args)
-    out = Path(args.out if args.out is not None else f"runs/sweep-{d.name}")
-    _preflight(args, "sweep", args.out if args.out is not None else out)
-    with _claim(args, "sweep", args.out if args.out is not None else out) as folder:
-        ex = _executor(args)
-        try:
-            print(f"sweep '{d.name}': {len(d.cases())} cases ({d.model}) on "
-                  f"{getattr(ex, 'description', type(ex).__name__)} -> {out}", file=sys.stderr)
-            r = run_sweep(d, out, ex, logs=args.logs, progress=show_progress(args),
-                          plots=not args.no_plots)
-        finally:
-            ex.shutdown(cancel_futures=True)
+    with _study(args, "sweep", d.name) as (folder, out, ex):
+        print(f"sweep '{d.name}': {len(d.cases())} cases ({d.model}) on "
+              f"{getattr(ex, 'description', type(ex).__name__)} -> {out}", file=sys.stderr)
+        r = run_sweep(d, out, ex, logs=args.logs, progress=show_progress(args),
+                      plots=not args.no_plots)
         _commit(folder, r.files)
     c = r.counts
     rows = [("cases", f"{len(r.rows)} ({r.evaluated} run now, {r.reused} reused)", ""),
@@ -156,18 +165,11 @@ def cmd_sweep(args) -> int:
 def cmd_optimize(args) -> int:
     from bbw_mj.studies.optimize import optimize
     d = _definition(args)
-    out = Path(args.out if args.out is not None else f"runs/optimize-{d.name}")
-    _preflight(args, "optimize", args.out if args.out is not None else out)
-    with _claim(args, "optimize", args.out if args.out is not None else out) as folder:
-        ex = _executor(args)
-        try:
-            print(f"optimize '{d.name}' over {', '.join(f.path for f in d.fields)} ({d.model}) "
-                  f"on {getattr(ex, 'description', type(ex).__name__)} -> {out}",
-                  file=sys.stderr)
-            r = optimize(d, ex, out, maxiter=args.maxiter, popsize=args.popsize, tol=args.tol,
-                         seed=args.seed, polish=args.polish, progress=show_progress(args))
-        finally:
-            ex.shutdown(cancel_futures=True)
+    with _study(args, "optimize", d.name) as (folder, out, ex):
+        print(f"optimize '{d.name}' over {', '.join(f.path for f in d.fields)} ({d.model}) "
+              f"on {getattr(ex, 'description', type(ex).__name__)} -> {out}", file=sys.stderr)
+        r = optimize(d, ex, out, maxiter=args.maxiter, popsize=args.popsize, tol=args.tol,
+                     seed=args.seed, polish=args.polish, progress=show_progress(args))
         _commit(folder, r.files)
     rows = [("best point", _point_text(d.fields, r.values), ""),
             ("objective J", f"{r.objective:.6g}", ""),
