@@ -47,7 +47,7 @@ from bbw_mj.params.testbed import Testbed
 from bbw_mj.physics.kinematics import LeverKinematics
 from bbw_mj.physics.linearization import _DIRECTIONS, LinearPlant, linearize
 from controllers.feedback_linearization import observer_gains
-from controllers.pid_tuning import Margins, PidConfig, SampledLoop, _freq_resp, feedforward_gains
+from controllers.pid_tuning import Margins, PidConfig, SampledLoop, feedforward_gains
 
 
 @dataclass(frozen=True)

@@ -3,7 +3,6 @@ placement's margins and the measured decay of the closed loop against the design
 
 from __future__ import annotations
 
-import math
 import subprocess
 import sys
 
