@@ -68,6 +68,21 @@ RESET_SIGNATURE = types.none(PARAMS_TYPE, STATE_TYPE, *_SCALARS)
 #: ``update(params, state, out, t, phi, p1, p2, pad_force, s, v, a, j) -> (U_sat, U)``.
 UPDATE_SIGNATURE = types.UniTuple(types.float64, 2)(PARAMS_TYPE, STATE_TYPE, STATE_TYPE,
                                                     *_SCALARS)
+
+def reset_compiled(reset, params, state, meas: Measurement, ref: Reference) -> None:
+    """Call a compiled ``reset`` (:data:`RESET_SIGNATURE`) with a measurement and a
+    reference: the one place the Python loop spells out the argument order."""
+    reset(params, state, meas.time, meas.pedal_angle, meas.p1, meas.p2, meas.pad_force,
+          *ref.piston)
+
+
+def update_compiled(update, params, state, out, meas: Measurement, ref: Reference):
+    """Call a compiled ``update`` (:data:`UPDATE_SIGNATURE`); (U_saturated, U)."""
+    sd, vd, ad, jd = ref.piston
+    return update(params, state, out, meas.time, meas.pedal_angle, meas.p1, meas.p2,
+                  meas.pad_force, sd, vd, ad, jd)
+
+
 _EXPECTED = {
     "compiled_reset": "reset(params, state, t, phi, p1, p2, pad_force, s, v, a, j) -> None",
     "compiled_update": "update(params, state, out, t, phi, p1, p2, pad_force, s, v, a, j) "
@@ -187,17 +202,12 @@ class CompiledController:
         return fn
 
     def reset(self, meas: Measurement, ref: Reference) -> None:
-        reset, _ = self.compiled_functions()
-        reset(self.params, self.state, meas.time, meas.pedal_angle, meas.p1, meas.p2,
-              meas.pad_force, *ref.piston)
+        reset_compiled(self.compiled_functions()[0], self.params, self.state, meas, ref)
 
     def update(self, meas: Measurement, ref: Reference) -> Command:
-        out = self._out
-        sd, vd, ad, jd = ref.piston
         update = (self._functions or self.compiled_functions())[1]
-        valve, U = update(self.params, self.state, out, meas.time, meas.pedal_angle, meas.p1,
-                          meas.p2, meas.pad_force, sd, vd, ad, jd)
-        return Command(valve, U, self.terms_of(out))
+        valve, U = update_compiled(update, self.params, self.state, self._out, meas, ref)
+        return Command(valve, U, self.terms_of(self._out))
 
     def terms_of(self, out) -> dict:
         """The named terms of one update from its ``out`` array (``term_names`` order)."""

@@ -79,7 +79,7 @@ from bbw_mj.physics.kinematics import (
     mass_slopes,
 )
 from bbw_mj.signals import Command, Measurement, Reference
-from controllers.base import saturate_compiled
+from controllers.base import reset_compiled, saturate_compiled, update_compiled
 
 
 @dataclass(frozen=True)
@@ -408,15 +408,11 @@ class FeedbackLinearizingController:
 
     # -- protocol -------------------------------------------------------------
     def reset(self, meas: Measurement, ref: Reference) -> None:
-        fl_reset(self.params, self.state, meas.time, meas.pedal_angle, meas.p1, meas.p2,
-                 meas.pad_force, *ref.piston)
+        reset_compiled(fl_reset, self.params, self.state, meas, ref)
 
     def update(self, meas: Measurement, ref: Reference) -> Command:
-        out = self._out
-        sd, vd, ad, jd = ref.piston
-        valve, U = fl_update(self.params, self.state, out, meas.time, meas.pedal_angle,
-                             meas.p1, meas.p2, meas.pad_force, sd, vd, ad, jd)
-        return Command(valve, U, self.terms_of(out))
+        valve, U = update_compiled(fl_update, self.params, self.state, self._out, meas, ref)
+        return Command(valve, U, self.terms_of(self._out))
 
     @staticmethod
     def terms_of(out) -> dict:

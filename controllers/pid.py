@@ -34,7 +34,7 @@ from bbw_mj.physics.filters import (
 )
 from bbw_mj.physics.kinematics import LeverKinematics, kin_piston_position
 from bbw_mj.signals import Command, Measurement, Reference
-from controllers.base import saturate_compiled
+from controllers.base import reset_compiled, saturate_compiled, update_compiled
 from controllers.pid_tuning import PidConfig, PidGains, tune_pid
 
 __all__ = ["PidController", "pid_params", "pid_reset", "pid_update", "TERMS"]
@@ -148,15 +148,11 @@ class PidController:
         self._out = np.zeros(len(TERMS))
 
     def reset(self, meas: Measurement, ref: Reference) -> None:
-        pid_reset(self.params, self.state, meas.time, meas.pedal_angle, meas.p1, meas.p2,
-                  meas.pad_force, *ref.piston)
+        reset_compiled(pid_reset, self.params, self.state, meas, ref)
 
     def update(self, meas: Measurement, ref: Reference) -> Command:
-        out = self._out
-        sd, vd, ad, jd = ref.piston
-        valve, U = pid_update(self.params, self.state, out, meas.time, meas.pedal_angle,
-                              meas.p1, meas.p2, meas.pad_force, sd, vd, ad, jd)
-        return Command(valve, U, self.terms_of(out))
+        valve, U = update_compiled(pid_update, self.params, self.state, self._out, meas, ref)
+        return Command(valve, U, self.terms_of(self._out))
 
     @staticmethod
     def terms_of(out) -> dict:
