@@ -131,7 +131,8 @@ def add_rows(writer, log_time_ns: np.ndarray, payloads: list[tuple[int, np.ndarr
             cid = channel_of[c]
             index = builder.message_indices.get(cid)
             if not index:
-                index = builder.message_indices[cid] = PackedMessageIndex(channel_id=cid, records=[])
+                index = PackedMessageIndex(channel_id=cid, records=[])
+                builder.message_indices[cid] = index
             index.records.extend(zip([time_list[k // n_channels] for k in ks],
                                      offsets[k0 - pos::n_channels].tolist()))
             stats.channel_message_counts[cid] += len(ks)
