@@ -28,6 +28,23 @@ class ControllerEntry:
     build: Callable                             #: (model_testbed, period_s, **options) -> controller
     feedback: bool                              #: closes the loop (selectable for run/sweep/compare)
     plant_options: Callable[[object], dict] = _no_options   #: plant testbed -> default options
+    #: () -> the dataclass of its options (None: free options, e.g. open-loop)
+    config_class: Callable[[], type | None] = lambda: None
+
+
+def _fl_config():
+    from controllers.feedback_linearization import FeedbackLinearizationConfig
+    return FeedbackLinearizationConfig
+
+
+def _pid_config():
+    from controllers.pid_tuning import PidConfig
+    return PidConfig
+
+
+def _state_feedback_config():
+    from controllers.state_feedback_tuning import StateFeedbackConfig
+    return StateFeedbackConfig
 
 
 def _feedback_linearization(model_testbed, period, **options):
@@ -65,12 +82,13 @@ def _open_loop(model_testbed, period, **options):
 REGISTRY: dict[str, ControllerEntry] = {e.name: e for e in (
     ControllerEntry("feedback-linearization",
                     "feedback linearization with pole placement, eqs. (8)-(18)",
-                    _feedback_linearization, True, _feedback_linearization_plant_options),
+                    _feedback_linearization, True, _feedback_linearization_plant_options,
+                    _fl_config),
     ControllerEntry("pid", "PI(D) on the piston position with velocity feed-forward (baseline)",
-                    _pid, True),
+                    _pid, True, config_class=_pid_config),
     ControllerEntry("state-feedback", "linear state feedback on position, velocity and load "
                     "pressure, pole placement (baseline with the pressure sensors)",
-                    _state_feedback, True),
+                    _state_feedback, True, config_class=_state_feedback_config),
     ControllerEntry("open-loop", "plays a valve-command program (options: program=)",
                     _open_loop, False),
 )}

@@ -34,7 +34,7 @@ from bbw_mj.params.toml import (
     tomlable,
     untomlable,
 )
-from controllers.registry import CONTROLLERS
+from controllers.registry import CONTROLLERS, controller_entry
 
 
 @dataclass(frozen=True)
@@ -77,7 +77,6 @@ class RunSpec:
         compensates a known spool lag).  ``timing``: control_period,
         physics_step, duration (s).
         """
-        from controllers import controller_entry
         entry = controller_entry(controller)
         st = presets.setting(setting, testbed, seed=seed)
         plant = st.plant.replace(**plant_changes) if plant_changes else st.plant
@@ -144,7 +143,7 @@ class RunSpec:
                                      "missing table", where)
         run = from_toml_table(_RunTable, params["run"], file=where, prefix="run")
         config = params.get("controller_config", {})
-        config_class = _config_class(run.controller)
+        config_class = controller_entry(run.controller).config_class()
         if config_class is not None:
             from_toml_table(config_class, config, file=where, prefix="controller_config")
         elif not isinstance(config, dict):
@@ -185,20 +184,6 @@ class _RunTable:
 
     def __post_init__(self) -> None:
         check_fields(self)
-
-
-def _config_class(controller: str):
-    """The dataclass of ``controller``'s options (None: free options, e.g. open-loop)."""
-    if controller == "feedback-linearization":
-        from controllers.feedback_linearization import FeedbackLinearizationConfig
-        return FeedbackLinearizationConfig
-    if controller == "pid":
-        from controllers.pid_tuning import PidConfig
-        return PidConfig
-    if controller == "state-feedback":
-        from controllers.state_feedback_tuning import StateFeedbackConfig
-        return StateFeedbackConfig
-    return None
 
 
 def spec_from_log(log) -> RunSpec:
