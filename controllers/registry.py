@@ -59,6 +59,15 @@ def _feedback_linearization_plant_options(plant) -> dict:
     return valve_compensation_options(plant.valve)
 
 
+def _state_feedback_plant_options(plant) -> dict:
+    """The plant valve's spool, which the design includes and the law predicts
+    (as feedback linearization gets its lag); no options for the ideal valve."""
+    if not plant.valve.spool_dynamics:
+        return {}
+    return {"valve_spool_hz": plant.valve.spool_frequency,
+            "valve_spool_damping": plant.valve.spool_damping}
+
+
 def _pid(model_testbed, period, **options):
     from controllers.pid import PidController
     from controllers.pid_tuning import PidConfig
@@ -88,7 +97,8 @@ REGISTRY: dict[str, ControllerEntry] = {e.name: e for e in (
                     _pid, True, config_class=_pid_config),
     ControllerEntry("state-feedback", "linear state feedback on position, velocity and load "
                     "pressure, pole placement (baseline with the pressure sensors)",
-                    _state_feedback, True, config_class=_state_feedback_config),
+                    _state_feedback, True, _state_feedback_plant_options,
+                    _state_feedback_config),
     ControllerEntry("open-loop", "plays a valve-command program (options: program=)",
                     _open_loop, False),
 )}

@@ -5,11 +5,18 @@ Design (:func:`tune_state_feedback`), on the ZOH-sampled minimal plant of
 valve, the two flow directions' input vectors averaged, augmented with the
 integral of the position error x_i⁺ = x_i + T·e:
 
-    z = (s_k, ṡ_k, F, x_i),   U = −K·z,   eig(A_z − B_z·K) = exp(p·T)
+    z = (s_k, ṡ_k, F[, x_v, ẋ_v], x_i),   U = −K·z,   eig(A_z − B_z·K) = exp(p·T)
 
 (scipy.signal.place_poles) for the continuous poles
 
     oil column: ω_h·(−ζ_d ± j·√(1 − ζ_d²)),   position: −ω_p,   integral: −r_i·ω_p
+    [spool: its own open-loop pair, kept]
+
+With ``valve_spool_hz`` > 0 the design plant has the spool (x_v, ẋ_v) too, and the
+law feeds back a prediction of it: the spool model run on the law's own held
+command (:func:`bbw_mj.physics.hydraulics.spool_step`, the plant's spool step, at
+the control period), so no sensor is added.  Without it the design valve is
+ideal and the spool enters only the analysis.
 
 (ω_h of the design point, ζ_d = ``oil_column_damping``, r_i = ``integral_ratio``).
 ω_p = 2π·``position_pole_hz``; with 0 it is the largest (brentq in log ω_p, up to
@@ -19,8 +26,10 @@ controller's observer and pressure high-pass included — keeps ``gain_margin_db
 and ``phase_margin_deg`` and is closed-loop stable (default cap 40 Hz: the
 feedback-linearizing controller's error poles).  If not even the smallest
 position pole (0.5 Hz, or the given one) keeps them at ζ_d — a spool lag, e.g.,
-leaves little phase at the oil column — ζ_d is first lowered (brentq, down to the
-open-loop damping) until it does.
+leaves little phase at the oil column — ζ_d is lowered (brentq, down to the
+open-loop damping) until the largest one (the cap, or the given one) keeps them:
+the position pole, which sets the tracking, has priority over the damping; only
+if the open-loop damping does not keep them at the cap is ω_p searched there.
 
 Analysis (:class:`StateFeedbackLoop`, a :class:`controllers.pid_tuning.SampledLoop`
 whose controller is the linearized law of :mod:`controllers.state_feedback`):
@@ -44,6 +53,7 @@ from scipy.signal import place_poles
 from bbw_mj.errors import ParameterError
 from bbw_mj.params.fields import check_fields, option, quantity
 from bbw_mj.params.testbed import Testbed
+from bbw_mj.physics.hydraulics import spool_coefficients, spool_state_space
 from bbw_mj.physics.kinematics import LeverKinematics
 from bbw_mj.physics.linearization import _DIRECTIONS, LinearPlant, linearize
 from controllers.feedback_linearization import observer_gains
@@ -82,9 +92,10 @@ class StateFeedbackConfig:
     tuning_points: tuple = option("operating points ((pad travel m, pad force N), …): the "
                                   "first is the design point, the margins hold at all",
                                   default=((0.0, 0.0),))
-    valve_spool_hz: float = quantity("Hz", "spool natural frequency the analysis includes "
-                                     "(0: the model's valve as it is)", ge=0.0, le=5000.0,
-                                     default=0.0)
+    valve_spool_hz: float = quantity("Hz", "spool natural frequency of the design and the "
+                                     "analysis, which the law predicts from its own command "
+                                     "(0: ideal design valve, the model's valve analysed)",
+                                     ge=0.0, le=5000.0, default=0.0)
     valve_spool_damping: float = quantity("1", "its damping ratio", gt=0.0, le=5.0, default=0.7)
 
     def __post_init__(self) -> None:
@@ -102,7 +113,9 @@ class StateFeedbackConfig:
 
 @dataclass(frozen=True)
 class StateFeedbackGains:
-    """Gains of the law U = k_s·e + k_v·ė + k_F·e_F + I + kff±·ṡ_kd, I⁺ = I + k_i·T·e."""
+    """Gains of the law U = k_s·e + k_v·ė + k_F·e_F + I + u_ff − k_x·(x̂_v − u_ff) − k_ẋ·x̂̇_v,
+    u_ff = kff±·ṡ_kd, I⁺ = I + k_i·T·e; (x̂_v, x̂̇_v) the spool predicted from the held
+    command (absent with ``spool_hz`` = 0)."""
 
     k_position: float       #: 1/m, U per m of e = s_kd − ŝ_k
     k_velocity: float       #: s/m, U per m/s of ṡ_kd − v̂
@@ -111,6 +124,10 @@ class StateFeedbackGains:
     kff_extend: float       #: s/m, per m/s of ṡ_kd > 0
     kff_retract: float      #: s/m, per m/s of ṡ_kd ≤ 0
     highpass_hz: float = 0.0   #: Hz, pressure-path high-pass corner (0: none)
+    k_spool: float = 0.0       #: 1, U per unit of predicted spool position x̂_v
+    k_spool_rate: float = 0.0  #: s, U per 1/s of predicted spool rate
+    spool_hz: float = 0.0      #: Hz, the predictor's spool natural frequency (0: no predictor)
+    spool_damping: float = 0.7  #: 1, its damping ratio
 
 
 @dataclass(frozen=True)
@@ -125,12 +142,13 @@ class LawModel:
     load_stiffness: float   #: N/m, K_F = ∂F_k/∂s_k
 
 
+@lru_cache(maxsize=64)
 def law_state_space(gains: StateFeedbackGains, law: LawModel):
     """(Ac, Bc, Cc, Dc) of the linearized law, reference 0: xc⁺ = Ac·xc + Bc·y,
     U = Cc·xc + Dc·y with y = (s_k, ṡ_k, F) of the plant and
-    xc = (ŝ, v̂, d̂, a_model, x_i, hp_out, hp_in).  Built column by column from
-    :func:`_law_step`, the same sequence as ``sf_update`` while not saturated."""
-    n, ny = 7, 3
+    xc = (ŝ, v̂, d̂, a_model, x_i, hp_out, hp_in, x̂_v, x̂̇_v).  Built column by column
+    from :func:`_law_step`, the same sequence as ``sf_update`` while not saturated."""
+    n, ny = 9, 3
     cols = [_law_step(gains, law, np.eye(n)[i], np.zeros(ny)) for i in range(n)]
     ins = [_law_step(gains, law, np.zeros(n), np.eye(ny)[i]) for i in range(ny)]
     Ac = np.array([c[0] for c in cols]).T
@@ -144,7 +162,7 @@ def _law_step(g: StateFeedbackGains, law: LawModel, xc, y):
     """One linear sample of the law: (xc⁺, U)."""
     T = law.period
     l1, l2, l3 = law.observer
-    s_hat, v_hat, d_hat, a_m, x_i, hp_y, hp_u = xc
+    s_hat, v_hat, d_hat, a_m, x_i, hp_y, hp_u, x_v, x_r = xc
     s, v, F = y
     # Gauge reading r2/J·F_gauge = K_F·s − m_pad·s̈ (pad inertia outboard of the gauge).
     m_pad = law.mass - law.lever_mass
@@ -165,8 +183,14 @@ def _law_step(g: StateFeedbackGains, law: LawModel, xc, y):
     else:
         hp_y1, hp_u1 = 0.0, 0.0
     x_i1 = x_i + g.k_integral * T * e
-    U = g.k_position * e + g.k_velocity * ev + g.k_force * e_F + x_i1
-    return np.array([s_hat1, v_hat1, d_hat1, a_m1, x_i1, hp_y1, hp_u1]), U
+    U = (g.k_position * e + g.k_velocity * ev + g.k_force * e_F + x_i1
+         - g.k_spool * x_v - g.k_spool_rate * x_r)
+    if g.spool_hz > 0.0:      # spool_step's matrix form (linear: away from the stops)
+        a00, a01, a10, a11, b0, b1 = spool_coefficients(g.spool_hz, g.spool_damping, T)
+        x_v, x_r = a00 * x_v + a01 * x_r + b0 * U, a10 * x_v + a11 * x_r + b1 * U
+    else:
+        x_v, x_r = 0.0, 0.0
+    return np.array([s_hat1, v_hat1, d_hat1, a_m1, x_i1, hp_y1, hp_u1, x_v, x_r]), U
 
 
 class StateFeedbackLoop(SampledLoop):
@@ -204,10 +228,12 @@ class StateFeedbackLoop(SampledLoop):
         K = np.einsum("i,wij->wj", Cc, X) + Dc[None]
         return -np.sum(K * P, axis=1)
 
-    def poles(self, gains: StateFeedbackGains) -> np.ndarray:
-        """Closed-loop poles: plant and law (observer, integral, high-pass)."""
+    def poles(self, gains: StateFeedbackGains, loop_gain: float = 1.0) -> np.ndarray:
+        """Closed-loop poles: plant and law (observer, integral, high-pass, spool
+        predictor), with the plant's input scaled by ``loop_gain`` (a valve-gain error:
+        the law's own command, which its spool predictor takes, is not scaled)."""
         Ac, Bc, Cc, Dc = law_state_space(gains, self.law)
-        Ad, Bd, Cy = self.Ad, self.Bd, self.Cy
+        Ad, Bd, Cy = self.Ad, loop_gain * self.Bd, self.Cy
         n, nc = Ad.shape[0], Ac.shape[0]
         M = np.zeros((n + nc, n + nc))
         M[:n, :n] = Ad + np.outer(Bd, Dc @ Cy)
@@ -228,11 +254,11 @@ class StateFeedbackLoop(SampledLoop):
         return m
 
     def gain_interval_db(self, gains: StateFeedbackGains) -> tuple[float, float]:
-        """(lower, upper) gain margins, dB: the law scaled by κ stays closed-loop stable
-        for 10^(−lower/20) < κ < 10^(upper/20) (bisection on the poles, 1e-4 dB; ±40 dB
-        at most)."""
+        """(lower, upper) gain margins, dB: the loop, its plant input scaled by κ, stays
+        closed-loop stable for 10^(−lower/20) < κ < 10^(upper/20) (bisection on the
+        poles, 1e-4 dB; ±40 dB at most)."""
         def stable(db):
-            return float(np.max(np.abs(self.poles(_scaled(gains, 10 ** (db / 20)))))) < 1.0
+            return float(np.max(np.abs(self.poles(gains, 10 ** (db / 20))))) < 1.0
         if not stable(0.0):
             return -math.inf, -math.inf
         out = []
@@ -246,12 +272,6 @@ class StateFeedbackLoop(SampledLoop):
                 lo, hi = (mid, hi) if stable(sign * mid) else (lo, mid)
             out.append(lo)
         return out[0], out[1]
-
-
-def _scaled(g: StateFeedbackGains, k: float) -> StateFeedbackGains:
-    """The feedback part of ``g`` times ``k`` (feed-forward unchanged)."""
-    return dataclasses.replace(g, k_position=k * g.k_position, k_velocity=k * g.k_velocity,
-                               k_force=k * g.k_force, k_integral=k * g.k_integral)
 
 
 @dataclass(frozen=True)
@@ -296,34 +316,43 @@ def law_model(testbed: Testbed, period: float, config: StateFeedbackConfig,
 
 def place_gains(design: LinearPlant, period: float, omega_p: float, config: StateFeedbackConfig,
                 kff: tuple[float, float]) -> tuple[StateFeedbackGains, tuple, tuple]:
-    """Gains placing the poles of the module docstring on ``design`` (ideal valve):
-    (gains, continuous poles rad/s, discrete poles)."""
-    Ad, Bp, _ = design.discretize(period, +1)
-    _, Bm, _ = design.discretize(period, -1)
-    Bd = 0.5 * (Bp + Bm)
-    if Ad.shape[0] != 3:
-        raise ParameterError("design plant", Ad.shape[0], "3 minimal states (s_k, v_k, F)",
-                             "valve leakage or underlap in the model")
+    """Gains placing the poles of the module docstring on ``design`` (its spool, if it
+    has one, predicted): (gains, continuous poles rad/s, discrete poles).  The two
+    flow directions' discretized models are averaged."""
+    Ap, Bp, _ = design.discretize(period, +1)
+    Am, Bm, _ = design.discretize(period, -1)
+    Ad, Bd = 0.5 * (Ap + Am), 0.5 * (Bp + Bm)
+    names = design.minimal(+1)[3]
+    spool = names == ("s_k", "v_k", "F", "spool", "spool_rate")
+    if names != ("s_k", "v_k", "F") and not spool:
+        raise ParameterError("design plant", names, "minimal states (s_k, v_k, F[, spool, "
+                             "spool_rate])", "valve leakage or underlap in the model")
     w_h, z = design.op.omega_h, config.oil_column_damping
     pair = complex(-z * w_h, w_h * math.sqrt(1 - z * z))
     poles = [pair, pair.conjugate(), complex(-omega_p)]
+    if spool:
+        va = (config.valve_spool_hz, config.valve_spool_damping)
+        poles += list(np.linalg.eigvals(spool_state_space(*va)[0]).astype(complex))
+    n = Ad.shape[0]
     integral = config.integral_ratio > 0.0
     if integral:
         poles.append(complex(-config.integral_ratio * omega_p))
-        A = np.zeros((4, 4))
-        A[:3, :3] = Ad
-        A[3, 3] = 1.0
-        A[3, 0] = -period              # x_i⁺ = x_i + T·e, e = −s_k
+        A = np.zeros((n + 1, n + 1))
+        A[:n, :n] = Ad
+        A[n, n] = 1.0
+        A[n, 0] = -period              # x_i⁺ = x_i + T·e, e = −s_k
         B = np.append(Bd, 0.0)
     else:
         A, B = Ad, Bd
     zp = np.exp(np.array(poles) * period)
     K = place_poles(A, B[:, None], zp).gain_matrix[0]
-    k_i = -K[3] if integral else 0.0
+    k_i = -K[n] if integral else 0.0
     k_F = K[2]
     k_s = K[0] - k_i * period - k_F * design.op.load_stiffness
+    sp = dict(k_spool=float(K[3]), k_spool_rate=float(K[4]), spool_hz=va[0],
+              spool_damping=va[1]) if spool else {}
     gains = StateFeedbackGains(float(k_s), float(K[1]), float(k_F), float(k_i),
-                               float(kff[0]), float(kff[1]), config.pressure_highpass_hz)
+                               float(kff[0]), float(kff[1]), config.pressure_highpass_hz, **sp)
     return gains, tuple(poles), tuple(zp)
 
 
@@ -337,10 +366,10 @@ def tune_state_feedback(testbed: Testbed, period: float,
     if not period > 0:
         raise ParameterError("period", period, "> 0 s")
     r2 = testbed.geometry.r2
-    ideal = testbed.replace(**{"valve.spool_dynamics": False})
     travel, force = cfg.tuning_points[0]
-    design = linearize(ideal, travel / r2, force)
     analysed = _with_spool(testbed, cfg)
+    design = linearize(analysed if cfg.valve_spool_hz > 0.0 else
+                       testbed.replace(**{"valve.spool_dynamics": False}), travel / r2, force)
     plants = tuple(linearize(analysed, t / r2, f) for t, f in cfg.tuning_points)
     loops = [StateFeedbackLoop(pl, period, d, law_model(testbed, period, cfg, pl))
              for pl in plants for d in _DIRECTIONS]
@@ -360,18 +389,24 @@ def tune_state_feedback(testbed: Testbed, period: float,
     lo, hi = math.log(2 * math.pi * 0.5), math.log(2 * math.pi * cfg.max_position_pole_hz)
     zeta = cfg.oil_column_damping
     given = cfg.position_pole_hz > 0.0
-    probe = math.log(2 * math.pi * cfg.position_pole_hz) if given else lo
-    if excess(probe, zeta) < 0.0:       # e.g. a spool lag: less damping can be placed
+    # The position pole first: ζ_d is lowered only as far as the largest pole (the given
+    # one, or the search's upper end) needs; ω_p is searched only if even the open-loop
+    # damping does not keep the margins there.
+    top = math.log(2 * math.pi * cfg.position_pole_hz) if given else hi
+    if excess(top, zeta) < 0.0 and (given or excess(lo, zeta) < 0.0):
         z_lo = design.damping_ratio
-        if excess(probe, z_lo) < 0.0:
+        if excess(top, z_lo) >= 0.0:
+            zeta = brentq(lambda z: excess(top, z), z_lo, zeta, xtol=1e-6)
+            while excess(top, zeta) < 0.0:
+                zeta -= 1e-6
+        elif given or excess(lo, z_lo) < 0.0:
             raise ParameterError("state-feedback tuning", cfg.gain_margin_db,
                                  "margins met at the open-loop damping and the smallest "
                                  "position pole", "no design keeps the margins")
-        zeta = brentq(lambda z: excess(probe, z), z_lo, zeta, xtol=1e-6)
-        while excess(probe, zeta) < 0.0:
-            zeta -= 1e-6
+        else:
+            zeta = z_lo
     if given:
-        log_w, limited = probe, "given"
+        log_w, limited = top, "given"
     elif excess(hi, zeta) >= 0.0:
         log_w, limited = hi, "search limit"
     else:

@@ -20,7 +20,6 @@ from controllers.state_feedback import StateFeedbackController
 from controllers.state_feedback_tuning import (
     StateFeedbackConfig,
     StateFeedbackLoop,
-    _scaled,
     law_model,
     tune_state_feedback,
 )
@@ -69,9 +68,16 @@ def test_compiled_loop_is_bit_identical(reference_testbed, profile, setting):
     assert set(b.terms) >= {"force_term", "p_term", "i_term"}
 
 
-@pytest.fixture(scope="module")
-def tuning(reference_testbed):
-    return tune_state_feedback(reference_testbed, T, StateFeedbackConfig(tuning_points=POINTS))
+#: The realistic setting's spool (presets.realistic).
+SPOOL = {"valve.spool_dynamics": True, "valve.spool_frequency": 150.0,
+         "valve.spool_damping": 0.7}
+
+
+@pytest.fixture(scope="module", params=[0.0, 150.0], ids=["ideal-valve", "spool-150Hz"])
+def tuning(reference_testbed, request):
+    """The design without a spool, and with the realistic 150 Hz one (predicted)."""
+    return tune_state_feedback(reference_testbed, T, StateFeedbackConfig(
+        tuning_points=POINTS, valve_spool_hz=request.param))
 
 
 def test_margins_are_those_of_the_loop_transfer_function(reference_testbed, tuning):
@@ -85,32 +91,69 @@ def test_margins_are_those_of_the_loop_transfer_function(reference_testbed, tuni
             assert m == loop.margins(tuning.gains)
             assert m.stable and m.gain_margin_db >= 6.0 and m.phase_margin_deg >= 45.0
             k = 10 ** (m.gain_margin_db / 20)
-            rho = [np.max(np.abs(loop.poles(_scaled(tuning.gains, f * k)))) for f in (0.99, 1.01)]
+            rho = [np.max(np.abs(loop.poles(tuning.gains, f * k))) for f in (0.99, 1.01)]
             assert rho[0] < 1.0 < rho[1]
             assert abs(loop.gain_interval_db(tuning.gains)[1] - m.gain_margin_db) < 1e-3
 
 
 def test_closed_loop_has_the_designed_poles(reference_testbed, tuning):
-    """The analysis loop (observer, hold, each direction) has a pole within 8 % (s-plane
-    distance) of each designed one: the design takes the mean of the two directions'
-    input vectors (G₊/G₋ = 1.07); measured 0.9–1.4 % (extend), 1.1–6.1 % (retract)."""
+    """The analysis loop (observer, hold, each direction) has a pole near each designed
+    one (s-plane distance): the design takes the mean of the two directions' models
+    (G₊/G₋ = 1.07).  Ideal valve: within 8 %, measured 0.9–1.4 % (extend), 1.1–6.1 %
+    (retract).  With the spool the asymmetry sits in the spool's column of A as well:
+    within 10 %, measured 9.0 % (extend) and 7.9 % (retract) on the position pole, the
+    others ≤ 1.7 %; a design on the extend direction alone places its loop's poles
+    within 1 % (test_one_direction_design_places_its_poles)."""
+    tol = 0.10 if tuning.config.valve_spool_hz else 0.08
     for d in (1, -1):
         loop = StateFeedbackLoop(tuning.plants[0], T, d,
                                  law_model(reference_testbed, T, tuning.config, tuning.plants[0]))
         z = loop.poles(tuning.gains)
         s_cl = np.log(z[np.abs(z) > 1e-12].astype(complex)) / T   # (unused high-pass: z = 0)
         for p in tuning.design_poles:
-            assert np.min(np.abs(s_cl - p)) < 0.08 * abs(p), (d, p)
+            assert np.min(np.abs(s_cl - p)) < tol * abs(p), (d, p)
 
 
-def test_measured_decay_of_a_small_step_is_the_design(reference_testbed, profile):
+def test_one_direction_design_places_its_poles(reference_testbed, monkeypatch):
+    """The spool design's place_gains on the extend model alone (both directions'
+    discretizations made the extend one): the extend analysis loop's poles are the
+    placed ones within 1 % (the observer and the pad's inertia in the gauge, which the
+    design leaves out, are what is left; measured ≤ 0.95 %)."""
+    import dataclasses
+    import math
+
+    from bbw_mj.physics.linearization import LinearPlant
+    from controllers.state_feedback_tuning import place_gains
+    tuning = tune_state_feedback(reference_testbed, T, StateFeedbackConfig(
+        tuning_points=POINTS, valve_spool_hz=150.0))
+    cfg = dataclasses.replace(tuning.config, oil_column_damping=tuning.oil_column_damping)
+    g0 = tuning.gains
+    discretize = LinearPlant.discretize
+    monkeypatch.setattr(LinearPlant, "discretize",
+                        lambda self, period, direction, minimal=True:
+                        discretize(self, period, +1, minimal))
+    gains, poles, _ = place_gains(tuning.plants[0], T, 2 * math.pi * tuning.position_pole_hz,
+                                  cfg, (g0.kff_extend, g0.kff_retract))
+    monkeypatch.undo()
+    loop = StateFeedbackLoop(tuning.plants[0], T, +1,
+                             law_model(reference_testbed, T, cfg, tuning.plants[0]))
+    z = loop.poles(gains)
+    s_cl = np.log(z[np.abs(z) > 1e-12].astype(complex)) / T
+    for p in poles:
+        assert np.min(np.abs(s_cl - p)) < 0.01 * abs(p), p
+
+
+@pytest.mark.parametrize("spool_hz", [0.0, 150.0], ids=["ideal-valve", "spool-150Hz"])
+def test_measured_decay_of_a_small_step_is_the_design(reference_testbed, profile, spool_hz):
     """−0.2 mm step of the piston reference at rest on the MuJoCo rig (Coulomb friction
-    off, as in the linear model): the error's decay rate, fitted over 50–120 ms after the
-    step, where the slowest designed pole (the integral's) dominates, is that pole's."""
+    off, as in the linear model; with the 150 Hz spool in plant and design or neither):
+    the error's decay rate, fitted over 50–120 ms after the step, where the slowest
+    designed pole (the integral's) dominates, is that pole's."""
     tb = reference_testbed.replace(**{"friction.coulomb": 0.0})
-    ctl = StateFeedbackController(tb, T)
+    plant = tb.replace(**SPOOL) if spool_hz else tb
+    ctl = StateFeedbackController(tb, T, StateFeedbackConfig(valve_spool_hz=spool_hz))
     step, t0 = -0.2e-3, 0.01
-    r = simulate(tb, profile, STILL, OffsetReference(ctl, t0, step), duration=0.14)
+    r = simulate(plant, profile, STILL, OffsetReference(ctl, t0, step), duration=0.14)
     assert r.warnings == {}
     t = r["time"]
     e = r["piston_position"] - (tb.geometry.s_k0 + step)
@@ -118,3 +161,28 @@ def test_measured_decay_of_a_small_step_is_the_design(reference_testbed, profile
     rate = -np.polyfit(t[win], np.log(np.abs(e[win])), 1)[0]
     designed = -max(p.real for p in ctl.tuning.design_poles)
     assert abs(rate / designed - 1) < 0.10, (rate, designed)
+
+
+def test_the_predicted_spool_is_the_plants(reference_testbed, profile):
+    """Designed with the plant's spool, the law's prediction of it from its own held
+    command (spool_step at the control period) is the plant's spool (spool_step at the
+    physics step under the same held command) to rounding, through a fast push."""
+    plant = reference_testbed.replace(**SPOOL)
+    ctl = StateFeedbackController(reference_testbed, T, StateFeedbackConfig(valve_spool_hz=150.0))
+    r = simulate(plant, profile, BUILTIN["fast-apply"], ctl, duration=0.15)
+    opening = r["valve_opening"]
+    assert np.ptp(opening) > 0.3
+    assert np.max(np.abs(r.terms["spool_hat"] - opening)) < 1e-12
+
+
+def test_spool_design_keeps_the_realistic_slow_push_steady(reference_testbed, profile):
+    """The realistic setting's slow push, where the design without the spool let the
+    pressures ring (p1 4–108 bar): with the plant's spool in the design (the registry's
+    plant options), p1 stays within the 25–80 bar of the demanded force and the
+    piston error within 0.1 mm."""
+    spec = RunSpec.for_setting(reference_testbed, profile, BUILTIN["slow-apply"],
+                               controller="state-feedback", setting="realistic", duration=1.5)
+    assert spec.controller_config["valve_spool_hz"] == 150.0
+    r = spec.simulate()
+    assert 20e5 < r["p1"].min() and r["p1"].max() < 85e5
+    assert r.metrics["peak_piston_error_m"] < 1e-4

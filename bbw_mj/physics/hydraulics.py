@@ -24,9 +24,11 @@ Corrected forms used (docs/hydraulics.md):
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
+import scipy.linalg
 
 from bbw_mj.jit import jitable
 
@@ -175,6 +177,24 @@ def chamber_inflow_slope(p, k, p_cr, open_in, open_out, p_supply, p_tank, leak):
     """∂(chamber_inflow)/∂p, m³/(s·Pa), always ≤ 0."""
     return (-k * (open_in * orifice_slope(p_supply - p, p_cr)
                   + open_out * orifice_slope(p - p_tank, p_cr)) - leak)
+
+
+def spool_state_space(frequency_hz: float, damping: float) -> tuple[np.ndarray, np.ndarray]:
+    """(A, B) of the 2nd-order spool ẍ + 2ζω·ẋ + ω²·x = ω²·u, states (x, ẋ),
+    ω = 2π·``frequency_hz`` (x and u in units of the full opening)."""
+    w = 2 * math.pi * frequency_hz
+    return np.array([[0.0, 1.0], [-w * w, -2 * damping * w]]), np.array([0.0, w * w])
+
+
+@functools.lru_cache(maxsize=64)
+def spool_coefficients(frequency_hz: float, damping: float, dt: float) -> tuple:
+    """(a00, a01, a10, a11, b0, b1) of :func:`spool_state_space` discretized exactly
+    (zero-order hold) at ``dt`` s: the constants of :func:`spool_step`."""
+    a, b = spool_state_space(frequency_hz, damping)
+    m = np.zeros((3, 3))
+    m[:2, :2], m[:2, 2] = a, b
+    e = scipy.linalg.expm(m * dt)
+    return (*e[:2, :2].ravel().tolist(), *e[:2, 2].tolist())
 
 
 @jitable

@@ -39,6 +39,7 @@ from bbw_mj.physics.hydraulics import (
     chamber_volumes,
     hydraulic_stiffness,
     rest_pressures,
+    spool_state_space,
     valve_flow_slopes,
     valve_flows,
 )
@@ -193,9 +194,7 @@ def linearize(testbed: Testbed, phi: float = 0.0, pad_force: float = 0.0) -> Lin
     T[2, 2:4] = [A1, -A2]
     T[3, 2:4] = [v1 * A2 / e1 / wm, v2 * A1 / e2 / wm]
     if va.spool_dynamics:
-        w = 2 * math.pi * va.spool_frequency
-        z = va.spool_damping
-        spool = np.array([[0.0, 1.0], [-w * w, -2 * z * w]])
+        spool, spool_input = spool_state_space(va.spool_frequency, va.spool_damping)
         mats = []
         for b in (b_p, b_m):
             a = np.zeros((6, 6))
@@ -204,7 +203,7 @@ def linearize(testbed: Testbed, phi: float = 0.0, pad_force: float = 0.0) -> Lin
             a[4:, 4:] = spool
             mats.append(a)
         A_p, A_m = mats
-        b_p = b_m = np.array([0.0, 0.0, 0.0, 0.0, 0.0, w * w])
+        b_p = b_m = np.concatenate([np.zeros(4), spool_input])
         C = np.append(C, [0.0, 0.0])
         states += ("spool", "spool_rate")
         T6 = np.eye(6)

@@ -22,18 +22,15 @@ from __future__ import annotations
 
 import contextlib
 import functools
-import math
 import os
 import threading
 from typing import Iterator
 
 import mujoco
-import numpy as np
-import scipy.linalg
 
 from bbw_mj.errors import BbwError
 from bbw_mj.params.testbed import Testbed
-from bbw_mj.physics.hydraulics import hydraulic_step, step_constants
+from bbw_mj.physics.hydraulics import hydraulic_step, spool_coefficients, step_constants
 
 #: θ of the chamber pressure step (:func:`bbw_mj.physics.hydraulics.implicit_chamber_pressure`):
 #: ½, the trapezoidal rule (docs/numerics.md).
@@ -80,12 +77,9 @@ class HydraulicCylinder:
         self._native_state = None   # set while the compiled callbacks serve this plant
         self._data = None
         if spool:
-            w = 2 * math.pi * testbed.valve.spool_frequency
-            z = testbed.valve.spool_damping
-            a = np.array([[0.0, 1.0, 0.0], [-w * w, -2 * z * w, w * w], [0.0, 0.0, 0.0]])
-            e = scipy.linalg.expm(a * self.dt)   # exact zero-order-hold discretization
             #: (a00, a01, a10, a11, b0, b1) of the exact discretization
-            self._spool_coef = (*e[:2, :2].ravel().tolist(), *e[:2, 2].tolist())
+            self._spool_coef = spool_coefficients(testbed.valve.spool_frequency,
+                                                  testbed.valve.spool_damping, self.dt)
         #: The constant arguments of :func:`hydraulic_step` (plant_native copies them).
         self._step_constants = step_constants(
             testbed.cylinder, testbed.valve, testbed.fluid, testbed.friction, self.dt,
