@@ -15,6 +15,7 @@ one :class:`~bbw_mj.rig.accessor.Rig`.
 from __future__ import annotations
 
 import contextlib
+import html
 import math
 import signal
 import threading
@@ -74,6 +75,49 @@ class SimResult:
 
     def __getitem__(self, name: str) -> np.ndarray:
         return self.channels[name]
+
+    def to_pandas(self, terms: bool = True):
+        """One DataFrame of every channel, indexed by ``time`` (s), with the controller's
+        terms as columns ``ctl.NAME`` if ``terms``; SI units as in CHANNELS.  Needs
+        pandas (``pip install pandas``); a run with ``record=False`` has no arrays."""
+        try:
+            import pandas as pd
+        except ImportError:
+            raise ImportError("SimResult.to_pandas needs pandas: pip install pandas") from None
+        if not self.channels:
+            raise ValueError("this result kept no arrays (simulate(..., record=False))")
+        columns = dict(self.channels)
+        if terms:
+            columns.update({f"ctl.{k}": v for k, v in self.terms.items()})
+        return pd.DataFrame(columns).set_index("time")
+
+    def _repr_html_(self) -> str:
+        """The run's facts and its metrics table (SI units), for Jupyter."""
+        rows = "".join(f"<tr><td>{html.escape(name)}</td><td style='text-align:right'>"
+                       f"{value:.6g}</td><td>{html.escape(unit)}</td></tr>"
+                       for name, value, unit in _metric_rows(self.metrics or {}))
+        n = len(self.channels.get("time", ()))
+        facts = (f"{n} samples at {1.0 / self.timing.control_period:g} Hz, physics step "
+                 f"{self.timing.physics_step:g} s; warnings: "
+                 f"{html.escape(str(self.warnings or 'none'))}")
+        return (f"<div><b>SimResult</b> — {facts}<table><thead><tr><th>metric</th>"
+                f"<th>value</th><th>unit</th></tr></thead><tbody>{rows}</tbody></table></div>")
+
+
+#: Unit of a metric by its name's suffix (loop.metrics: SI units in every key's suffix).
+_SUFFIX_UNITS = (("_m3ps", "m³/s"), ("_mps", "m/s"), ("_Pa", "Pa"), ("_N", "N"),
+                 ("_s", "s"), ("_m", "m"))
+
+
+def _metric_rows(metrics: dict):
+    """(name without its unit suffix, value, unit) per metric."""
+    for name, value in metrics.items():
+        unit = ""
+        for suffix, u in _SUFFIX_UNITS:
+            if name.endswith(suffix):
+                name, unit = name[: -len(suffix)], u
+                break
+        yield name, float(value), unit
 
 
 def simulate(testbed: Testbed, profile, scenario: Scenario, controller, *,
