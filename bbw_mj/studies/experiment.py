@@ -35,6 +35,9 @@ ROBUSTNESS_SCENARIO = "fast-apply"
 ROBUSTNESS_CASES = [(c, ROBUSTNESS_SCENARIO, label) for label, _ in MODEL_ERRORS
                     for c in CONTROLLERS]
 CONTROL_PERIOD = 1e-4
+#: N, panic-stop's pad force: the state-feedback design keeps its margins at 5 points of
+#: the apply threshold up to it (docs/baseline.md).
+PANIC_FORCE_N = 600.0
 
 
 def _model_with_error(testbed, label: str):
@@ -63,6 +66,12 @@ def run_case(case, figures: str | None = None):
                                controller=ctrl_name,
                                setting="ideal" if robustness else setting_name,
                                control_period=CONTROL_PERIOD)
+    if ctrl_name == "state-feedback":    # margins kept along the apply threshold to 600 N
+        import dataclasses
+
+        from bbw_mj.studies.baseline_report import apply_points
+        spec = dataclasses.replace(spec, controller_config={
+            **spec.controller_config, "tuning_points": apply_points(profile, PANIC_FORCE_N, 5)})
     if robustness:                       # the ideal setting, one error in the model
         import dataclasses
         spec = dataclasses.replace(spec, controller_model=_model_with_error(testbed,
