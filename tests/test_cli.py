@@ -124,7 +124,9 @@ def test_report_is_self_contained(short_run, tmp_path):
     r = run_cli("report", str(short_run / "run.mcap"), "--out", str(out))
     assert r.returncode == 0, r.stderr
     text = out.read_text()
-    assert text.count("data:image/png;base64,") == 4
-    assert "http://" not in text and "https://" not in text and "<script" not in text
+    # one file: the script and style inline, no external script, style, image or font
+    for needle in ("https://", "<link", " src=", "@import", "url("):
+        assert needle not in text, needle
+    assert text.count("<script") == 2          # the embedded data and the inline script
     for needle in ("peak_piston_error_m", "git_commit", "[testbed.geometry]", "fast-apply"):
         assert needle in text, needle

@@ -97,6 +97,8 @@ def test_comparison_runs_match_direct_simulations(tmp_path, reference_testbed):
     assert len(ch["time"]) == 2001 and np.all(np.isfinite(ch["p1"]))
     for name in ("tracking_fast-apply.png", "pressures_fast-apply.png", "linkage.png"):
         assert (tmp_path / name).stat().st_size > 0
+    page = (tmp_path / "report_fast-apply.html").read_text(encoding="utf-8")
+    assert "<b>tiny-bore</b>: diverged" in page and '"status":"diverged"' in page
     assert "\\|U\\|" in r.markdown        # a literal | would split the Markdown row
 
 

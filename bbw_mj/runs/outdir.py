@@ -45,13 +45,13 @@ SUMMARY_MAX_BYTES = 16 << 20   # bytes: a summary.json larger than this is not o
 #: Prefix of the staging folders a writer fills before renaming their files into place.
 STAGING = ".bbw-mj-staging-"
 #: Files each kind writes (removed on overwrite with the marker's list; the only
-#: patterns are a compare's per-scenario plots).
+#: patterns are a compare's per-scenario plots and reports).
 LEGACY = {
     "run": ("summary.json", "run.mcap", "run.mcap.partial", "report.html",
             "fig5_force_travel.png", "fig8_position.png", "fig9_velocity.png",
             "pressures_valve.png"),
     "compare": ("compare.csv", "compare.md", "pedal_ratio.png", "linkage.png",
-                "tracking_*.png", "pressures_*.png"),
+                "tracking_*.png", "pressures_*.png", "report_*.html"),
     "sweep": ("sweep.toml", "sweep.json", "results.csv", "results.parquet", "ranking.csv",
               "ranking.png", "maps.png"),
     "optimize": ("optimize.toml", "optimize.json", "history.csv", "best_testbed.toml",

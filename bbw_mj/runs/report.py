@@ -1,20 +1,33 @@
-"""A self-contained HTML review report of one log (plots embedded, no network)."""
+"""A self-contained interactive HTML review report of one log (no network).
+
+The page (:mod:`bbw_mj.plots.interactive`) has a time slider that moves the to-scale
+linkage schematic and a cursor over the position, error, pressure, valve and
+force–travel plots; the metrics, events, provenance and the resolved parameters sit
+beside them.  Everything comes from the log alone.
+"""
 
 from __future__ import annotations
 
-import base64
 import html
-import tempfile
 from pathlib import Path
 
 from bbw_mj.logs.mcap import LogError, read_log
 from bbw_mj.runs.spec import spec_from_log
 
+#: Channels the page draws (besides the metrics, which use all of CHANNELS).
+PAGE_CHANNELS = ("time", "pedal_angle", "pedal_travel", "pad_force_measured",
+                 "piston_position", "piston_position_ref", "tracking_error", "p1", "p2",
+                 "valve_command")
 
-def _metrics_rows(metrics: dict) -> str:
+
+def metrics_table(metrics: dict) -> str:
+    """The metrics as HTML table rows (name, SI value)."""
+    from bbw_mj.plots.units import display_scale
     rows = []
     for k, v in metrics.items():
-        rows.append(f"<tr><td>{html.escape(k)}</td><td>{v:.6g}</td></tr>")
+        f, unit = display_scale(k)
+        shown = f" ({v * f:.4g} {unit})" if unit and isinstance(v, float) else ""
+        rows.append(f"<tr><td>{html.escape(k)}</td><td>{v:.6g}{shown}</td></tr>")
     return "\n".join(rows)
 
 
@@ -24,9 +37,9 @@ def write_report(log_path: str | Path, out: str | Path | None = None, *, log=Non
     the report says it is partial."""
     from bbw_mj.logs.atomic import write_atomic
     from bbw_mj.loop.channels import CHANNELS
-    from bbw_mj.runs.outdir import is_partial_log
     from bbw_mj.loop.metrics import metrics_from_channels
-    from bbw_mj.plots.review import review_plots
+    from bbw_mj.plots.interactive import PageRun, page_data, render_page
+    from bbw_mj.runs.outdir import is_partial_log
 
     log_path = Path(log_path)
     partial = is_partial_log(log_path)
@@ -38,41 +51,50 @@ def write_report(log_path: str | Path, out: str | Path | None = None, *, log=Non
     profile = spec.feel
     ch = log.require(CHANNELS)
     metrics = metrics_from_channels(ch, spec.control_period, profile)
-    with tempfile.TemporaryDirectory() as tmp:
-        plots = review_plots(ch, profile, tmp, title=spec.controller)
-        images = {k: base64.b64encode(Path(p).read_bytes()).decode() for k, p in plots.items()}
+    data = page_data([PageRun(spec.testbed.name, spec.testbed,
+                              {k: ch[k] for k in PAGE_CHANNELS})], profile)
     run_md = log.metadata.get("run", {})
     events = "".join(f"<li>t = {e['time']:.4f} s — <b>{html.escape(e['kind'])}</b>: "
                      f"{html.escape(e['message'])}</li>" for e in log.events)
-    figs = "".join(f'<figure><img alt="{k}" src="data:image/png;base64,{v}"><figcaption>{k}'
-                   f"</figcaption></figure>" for k, v in images.items())
     prov = "".join(f"<tr><td>{html.escape(k)}</td><td><code>{html.escape(v)}</code></td></tr>"
                    for k, v in run_md.items())
     partial_note = (" (<b>partial run</b>: its writer was killed or failed; the data end at "
                     "its last complete chunk)") if partial else ""
-    doc = f"""<!DOCTYPE html>
-<html lang="en"><head><meta charset="utf-8">
-<title>bbw-mj report: {html.escape(log_path.name)}</title>
-<style>
-body {{ font-family: sans-serif; max-width: 1000px; margin: 2em auto; color: #222; }}
-table {{ border-collapse: collapse; }} td {{ border: 1px solid #ccc; padding: 2px 8px; }}
-figure {{ margin: 1em 0; }} img {{ max-width: 100%; }} pre {{ background: #f6f6f6; padding: 1em;
-overflow-x: auto; }}
-</style></head><body>
-<h1>bbw-mj run report</h1>
+    header = f"""<h1>bbw-mj run report</h1>
 <p>Log <code>{html.escape(str(log_path))}</code> — status <b>{html.escape(log.status)}</b>{partial_note};
 scenario <b>{html.escape(spec.scenario.name)}</b>,
 controller <b>{html.escape(spec.controller)}</b>,
-testbed <b>{html.escape(spec.testbed.name)}</b>, feel <b>{html.escape(profile.name)}</b>.</p>
+testbed <b>{html.escape(spec.testbed.name)}</b>, feel <b>{html.escape(profile.name)}</b>.</p>"""
+    side = f"""<h2>Metrics (SI units, from the log)</h2><table id="metrics">{metrics_table(metrics)}</table>
 <h2>Events</h2><ul>{events}</ul>
-<h2>Metrics (SI units, from the log)</h2><table>{_metrics_rows(metrics)}</table>
-<h2>Plots</h2>{figs}
 <h2>Provenance</h2><table>{prov}</table>
-<h2>Resolved parameters (params.toml)</h2><pre>{html.escape(log.params_toml)}</pre>
-<h2>Scenario (scenario.toml)</h2><pre>{html.escape(log.attachment_text('scenario.toml'))}</pre>
-</body></html>
-"""
+<h2>Resolved parameters (params.toml)</h2><pre id="params">{html.escape(log.params_toml)}</pre>
+<h2>Scenario (scenario.toml)</h2><pre>{html.escape(log.attachment_text('scenario.toml'))}</pre>"""
+    doc = render_page(f"bbw-mj report: {log_path.name}", header, side, data)
     out = Path(out) if out else log_path.with_name("report.html")
     out.parent.mkdir(parents=True, exist_ok=True)
     write_atomic(out, doc)
     return out
+
+
+def write_compare_report(path: str | Path, scenario: str, page_runs: list, profile,
+                         table_html: str, params: dict[str, str]) -> Path:
+    """Write the interactive report of a comparison on one scenario: the testbeds' runs
+    overlaid under one slider, one schematic per testbed (same scale), ``table_html``
+    (the comparison table) and each testbed's parameters (``params``: label → TOML)."""
+    from bbw_mj.logs.atomic import write_atomic
+    from bbw_mj.plots.interactive import page_data, render_page
+
+    data = page_data(page_runs, profile)
+    labels = ", ".join(html.escape(r.label) for r in page_runs)
+    failed = "".join(f"<li><b>{html.escape(r.label)}</b>: {html.escape(r.status)}: "
+                     f"{html.escape(r.reason)}</li>" for r in page_runs if r.status != "ok")
+    header = f"""<h1>bbw-mj comparison report</h1>
+<p>Scenario <b>{html.escape(scenario)}</b>, feel <b>{html.escape(profile.name)}</b>; testbeds
+{labels}, overlaid.</p>{f'<ul>{failed}</ul>' if failed else ''}"""
+    side = f"<h2>Comparison (readable units)</h2>{table_html}" + "".join(
+        f"<h2>Testbed {html.escape(k)}</h2><pre>{html.escape(v)}</pre>" for k, v in params.items())
+    doc = render_page(f"bbw-mj compare: {scenario}", header, side, data)
+    path = Path(path)
+    write_atomic(path, doc)
+    return path

@@ -11,7 +11,9 @@ an executor of :mod:`bbw_mj.studies.executors`, arrays kept for the plots) and w
 * ``tracking_<scenario>.png`` and ``pressures_<scenario>.png``: tracking error and
   valve command, chamber pressures, overlaid;
 * ``linkage.png``: a to-scale schematic of each linkage (hinge, lever, pad, rod
-  eye, cylinder barrel, piston and rod, mount) at rest and at full travel.
+  eye, cylinder barrel, piston and rod, mount) at rest and at full travel;
+* ``report_<scenario>.html``: the interactive report (:mod:`bbw_mj.runs.report`) of the
+  testbeds on that scenario, overlaid under one time slider.
 """
 
 from __future__ import annotations
@@ -39,7 +41,7 @@ from bbw_mj.plots.compare import (
 
 #: Channels a comparison keeps from each run.
 KEPT_CHANNELS = ("time", "tracking_error", "p1", "p2", "valve_command", "pedal_travel",
-                 "piston_position")
+                 "piston_position", "pedal_angle", "pad_force_measured", "piston_position_ref")
 
 
 #: Linkage rows: (key of linkage_figures, label, SI unit, display factor, display unit).
@@ -188,7 +190,33 @@ def compare_testbeds(testbeds: list[Testbed], scenarios: list[Scenario], feel: F
         files[f"tracking_{sc.name}"] = plot_tracking(mine, out / f"tracking_{stem}.png", sc.name)
         files[f"pressures_{sc.name}"] = plot_pressures(mine, out / f"pressures_{stem}.png",
                                                        sc.name)
+        files[f"report_{sc.name}"] = _report(labels, testbeds, rows, mine, sc.name, feel,
+                                             out / f"report_{stem}.html")
     return CompareResult(labels, rows, runs, files, md)
+
+
+def _report(labels, testbeds, rows, runs, scenario, feel, path) -> Path:
+    """The interactive report of one scenario (testbeds overlaid)."""
+    import html
+
+    import tomli_w
+
+    from bbw_mj.params.toml import to_toml_table, tomlable
+    from bbw_mj.plots.interactive import PageRun
+    from bbw_mj.runs.report import write_compare_report
+    by = {r.label: r for r in runs}
+    page_runs = [PageRun(lab, tb, by[lab].channels, by[lab].status, by[lab].reason)
+                 for lab, tb in zip(labels, testbeds)]
+    mine = [r for r in rows if r["scenario"] in ("", scenario)]
+    head = "".join(f"<th>{html.escape(lab)}</th>" for lab in labels)
+    body = "".join(
+        f"<tr><td>{html.escape(r['quantity'])}"
+        f"{' [' + html.escape(r['display_unit']) + ']' if r['display_unit'] else ''}</td>"
+        + "".join(f"<td>{html.escape(_fmt(r[lab], r['factor']))}</td>" for lab in labels)
+        + "</tr>" for r in mine)
+    table_html = f'<table id="compare-table"><tr><th>quantity</th>{head}</tr>{body}</table>'
+    params = {lab: tomli_w.dumps(tomlable(to_toml_table(tb))) for lab, tb in zip(labels, testbeds)}
+    return write_compare_report(path, scenario, page_runs, feel, table_html, params)
 
 
 def table(labels, testbeds, scenarios, runs) -> list[dict]:
