@@ -213,7 +213,8 @@ def test_report_in_browser(browser, run_log, tmp_path):
     for sel in ("#plot-position", "#plot-error", "#plot-pressure", "#plot-valve",
                 "#plot-force-travel"):
         assert p.locator(f"{sel} polyline").count() >= 1, sel
-    assert p.locator("#metrics tr").count() > 10 and "[testbed.geometry]" in p.text_content("#params")
+    assert p.locator("#metrics tr").count() > 10
+    assert "[testbed.geometry]" in p.text_content("#params")
     p.locator("#time-slider").fill("1500")
     shot, schem = tmp_path / "report.png", tmp_path / "report-schematic.png"
     p.screenshot(path=str(shot), full_page=True)
@@ -228,20 +229,27 @@ def test_compare_report_in_browser(browser, tmp_path, reference_testbed):
     from bbw_mj.feel.profile import load_feel_profile
     from bbw_mj.params.scenarios import load_scenario
     from bbw_mj.studies.compare import compare_testbeds
-    tbs = [reference_testbed, load_testbed("short-rod-eye")]
+    tiny = reference_testbed.replace(**{"cylinder.bore": 0.004, "cylinder.rod": 0.002,
+                                        "name": "tiny-bore"})      # diverges at 0.16 s
+    tbs = [reference_testbed, load_testbed("short-rod-eye"), tiny]
     r = compare_testbeds(tbs, [load_scenario("fast-apply")], load_feel_profile(), tmp_path,
                          duration=0.2)
+    assert [run.status for run in r.runs] == ["ok", "ok", "diverged"]
     path = r.files["report_fast-apply"]
     assert path == tmp_path / "report_fast-apply.html"
     pg = Page(browser, path)
     p = pg.page
-    assert p.locator(".schematic").count() == 2
+    assert p.locator(".schematic").count() == 3
     p.locator("#time-slider").fill("1800")
-    for i, run in enumerate(r.runs):
+    for i, run in enumerate(r.runs[:2]):
         s = pg.state(i)
         t, phi = run.channels["time"], run.channels["pedal_angle"]
         _check_at_log(s, t, phi)
         assert s["angle"] > 0.05 and pg.gap_px(i) < 1.0
+    # the diverged run: no curves, its linkage drawn closed at rest, its diagnostic shown
+    rest = pg.state(2)
+    assert rest["angle"] == 0.0 and rest["rotate_deg"] == 0.0 and pg.gap_px(2) < 1.0
+    assert "diverged" in p.text_content("#schematic-2") and "1000 bar" in p.text_content("header")
     # the two linkages differ (rod eye at 70 and 60 mm): same pad force, other angles
     assert pg.state(0)["angle"] != pg.state(1)["angle"]
     # one curve per testbed in the tracking-error plot, each labelled

@@ -159,7 +159,6 @@ TIME_PLOTS = (
 def _time_plot(spec, runs: list[PageRun]) -> dict:
     pid, title, xl, yl, curves = spec
     series = []
-    ok = [r for r in runs if r.status == "ok"]
     for k, r in enumerate(runs):
         if r.status != "ok":
             continue
@@ -168,7 +167,7 @@ def _time_plot(spec, runs: list[PageRun]) -> dict:
         idx = minmax_indices(cols, MAX_POINTS)
         x = _round(t[idx], 7)
         for j, ((c, _, lab, dash), y) in enumerate(zip(curves, cols)):
-            one = len(ok) == 1              # one run: a colour per curve, else per run
+            one = len(runs) == 1            # one run: a colour per curve, else per run
             series.append({"label": lab if one else f"{r.label}: {lab}",
                            "color": COLORS[(j if one else k) % 10], "dash": dash,
                            "x": x, "y": _round(y[idx])})
@@ -198,7 +197,8 @@ def _force_travel_plot(runs: list[PageRun], profile, frame_rows: list) -> dict:
         series.append({"label": "rendered by the rig" if one else r.label,
                        "color": COLORS[3 if one else k % 10], "dash": "",
                        "x": _round(s[idx]), "y": _round(f[idx])})
-        markers.append({"color": COLORS[3 if one else k % 10], "x": _round(s[rows]), "y": _round(f[rows])})
+        markers.append({"color": COLORS[3 if one else k % 10], "x": _round(s[rows]),
+                        "y": _round(f[rows])})
     return {"id": "force-travel", "title": "Force–travel loop (Fig. 5)",
             "xlabel": "pad travel s [mm]", "ylabel": "pad force F_p [N]", "kind": "xy",
             "series": series, "markers": markers}
@@ -216,10 +216,12 @@ def page_data(runs: list[PageRun], profile=None) -> dict:
     testbeds, rows_of = [], []
     for k, r in enumerate(runs):
         entry = {"label": r.label, "color": COLORS[k % 10], "status": r.status,
-                 "reason": r.reason, "shape": schematic(r.testbed)}
+                 "reason": r.reason, "shape": schematic(r.testbed),
+                 "rest": schematic_frames(r.testbed, np.zeros(1))}   # a failed run: at rest
         if r.status == "ok":
             rows = at_times(r.channels["time"], frame_t)
-            entry["frames"] = schematic_frames(r.testbed, np.asarray(r.channels["pedal_angle"])[rows])
+            phi = np.asarray(r.channels["pedal_angle"])[rows]
+            entry["frames"] = schematic_frames(r.testbed, phi)
             entry["end_time"] = float(r.channels["time"][-1])
         else:
             rows = np.zeros(0, dtype=int)
@@ -263,8 +265,8 @@ def render_page(title: str, header_html: str, side_html: str, data: dict) -> str
  aria-valuetext="t = {t0:.4f} s">
 <output id="time-readout" for="time-slider">t = {t0:.4f} s</output>
 </div>
-<p class="hint">Slider: arrow keys step one frame, Page Up/Down ten, Home/End jump to the
-ends; space on the button plays or pauses. {n} frames.</p>
+<p class="hint">Slider: arrow keys step one frame, Page Up/Down a tenth of the run,
+Home/End jump to its ends; Play (space or enter) plays the run in 10 s. {n} frames.</p>
 <div id="schematics"></div>
 <div id="plots"></div>
 <noscript><p>The schematic and plots are drawn by the page's script: enable JavaScript.</p>

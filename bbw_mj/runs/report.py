@@ -35,7 +35,6 @@ def write_report(log_path: str | Path, out: str | Path | None = None, *, log=Non
     """Write ``report.html`` beside the log (or to ``out``) from the log alone (``log``:
     the log already read); a partial run's log (``*.partial``) is read as a stream and
     the report says it is partial."""
-    from bbw_mj.logs.atomic import write_atomic
     from bbw_mj.loop.channels import CHANNELS
     from bbw_mj.loop.metrics import metrics_from_channels
     from bbw_mj.plots.interactive import PageRun, page_data, render_page
@@ -61,19 +60,33 @@ def write_report(log_path: str | Path, out: str | Path | None = None, *, log=Non
     partial_note = (" (<b>partial run</b>: its writer was killed or failed; the data end at "
                     "its last complete chunk)") if partial else ""
     header = f"""<h1>bbw-mj run report</h1>
-<p>Log <code>{html.escape(str(log_path))}</code> — status <b>{html.escape(log.status)}</b>{partial_note};
+<p>Log <code>{html.escape(str(log_path))}</code> —
+status <b>{html.escape(log.status)}</b>{partial_note};
 scenario <b>{html.escape(spec.scenario.name)}</b>,
 controller <b>{html.escape(spec.controller)}</b>,
 testbed <b>{html.escape(spec.testbed.name)}</b>, feel <b>{html.escape(profile.name)}</b>.</p>"""
-    side = f"""<h2>Metrics (SI units, from the log)</h2><table id="metrics">{metrics_table(metrics)}</table>
+    side = f"""<h2>Metrics (SI units, from the log)</h2>
+<table id="metrics">{metrics_table(metrics)}</table>
 <h2>Events</h2><ul>{events}</ul>
 <h2>Provenance</h2><table>{prov}</table>
 <h2>Resolved parameters (params.toml)</h2><pre id="params">{html.escape(log.params_toml)}</pre>
 <h2>Scenario (scenario.toml)</h2><pre>{html.escape(log.attachment_text('scenario.toml'))}</pre>"""
     doc = render_page(f"bbw-mj report: {log_path.name}", header, side, data)
-    out = Path(out) if out else log_path.with_name("report.html")
-    out.parent.mkdir(parents=True, exist_ok=True)
-    write_atomic(out, doc)
+    return _write_page(Path(out) if out else log_path.with_name("report.html"), doc)
+
+
+def _write_page(out: Path, doc: str) -> Path:
+    """Write the page atomically; a folder as ``out`` or an OS error is one clear error."""
+    from bbw_mj.logs.atomic import write_atomic
+    from bbw_mj.runs.outdir import OutputFolderError, io_error
+    if out.is_dir():
+        raise OutputFolderError(f"--out {out} is a folder: give the report's file name, "
+                                f"e.g. {out / 'report.html'}")
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        write_atomic(out, doc)
+    except OSError as err:
+        raise io_error("write the report", out, err) from None
     return out
 
 
@@ -82,7 +95,6 @@ def write_compare_report(path: str | Path, scenario: str, page_runs: list, profi
     """Write the interactive report of a comparison on one scenario: the testbeds' runs
     overlaid under one slider, one schematic per testbed (same scale), ``table_html``
     (the comparison table) and each testbed's parameters (``params``: label → TOML)."""
-    from bbw_mj.logs.atomic import write_atomic
     from bbw_mj.plots.interactive import page_data, render_page
 
     data = page_data(page_runs, profile)
@@ -94,7 +106,5 @@ def write_compare_report(path: str | Path, scenario: str, page_runs: list, profi
 {labels}, overlaid.</p>{f'<ul>{failed}</ul>' if failed else ''}"""
     side = f"<h2>Comparison (readable units)</h2>{table_html}" + "".join(
         f"<h2>Testbed {html.escape(k)}</h2><pre>{html.escape(v)}</pre>" for k, v in params.items())
-    doc = render_page(f"bbw-mj compare: {scenario}", header, side, data)
-    path = Path(path)
-    write_atomic(path, doc)
-    return path
+    return _write_page(Path(path), render_page(f"bbw-mj compare: {scenario}", header, side,
+                                               data))

@@ -69,7 +69,7 @@
     var cap = html("figcaption", {}, fig);
     html("b", {}, cap, tb.label);
     var read = html("span", {id: "schematic-readout-" + i}, cap,
-                    tb.status === "ok" ? "" : " — " + tb.status + ": " + tb.reason);
+                    tb.status === "ok" ? "" : " — " + tb.status + ", drawn at rest");
     parts.push({tb: tb, lever: lever, cyl: cyl, rod: rod, read: read});
   });
 
@@ -171,14 +171,14 @@
     readout.setAttribute("data-time", t);
     slider.setAttribute("aria-valuetext", text);
     parts.forEach(function (pt) {
-      var f = pt.tb.frames;
-      if (!f) { return; }
-      var phi = f.phi[k], th = f.theta[k], sk = f.s_k[k], s = pt.tb.shape;
+      var f = pt.tb.frames || pt.tb.rest, j = pt.tb.frames ? k : 0;   // a failed run: at rest
+      var phi = f.phi[j], th = f.theta[j], sk = f.s_k[j], s = pt.tb.shape;
       pt.lever.setAttribute("transform", "rotate(" + (phi * DEG).toFixed(6) + ")");
       pt.lever.setAttribute("data-angle", phi);
       pt.cyl.setAttribute("transform", "translate(" + s.C[0] + "," + s.C[1] + ") rotate(" +
                           (th * DEG).toFixed(6) + ")");
       pt.rod.setAttribute("transform", "translate(" + (s.closed - s.stroke + sk) + ",0)");
+      if (!pt.tb.frames) { return; }
       pt.read.textContent = ": pedal angle φ = " + (phi * DEG).toFixed(3) + " deg, piston s_k = " +
         sk.toFixed(3) + " mm" + (t > pt.tb.end_time ? " (run ended at " +
         pt.tb.end_time.toFixed(4) + " s)" : "");
@@ -206,6 +206,7 @@
     play.textContent = "Pause"; play.setAttribute("aria-pressed", "true");
     last = performance.now(); timer = requestAnimationFrame(tick);
   });
+  if (data.time.length < 2) { play.disabled = true; slider.disabled = true; }  // one sample
   show(Number(slider.value));
   document.body.setAttribute("data-ready", "true");
 })();
