@@ -17,6 +17,8 @@ from bbw_mj.progress import ProgressBar
 
 #: --out when none is given: replaced by each run (a named --out is never replaced silently).
 DEFAULT_OUT = "runs/latest"
+#: --live's address and port when --host / --port are not given (Foxglove's default port).
+LIVE_HOST, LIVE_PORT = "127.0.0.1", 8765
 
 
 def register(sub) -> None:
@@ -55,6 +57,16 @@ def register(sub) -> None:
     p.add_argument("--strict", action="store_true",
                    help="refuse (exit 2) a run whose physics step or control rate does not "
                         "resolve the testbed's hydraulic mode (docs/numerics.md)")
+    p.add_argument("--live", action="store_true",
+                   help="serve the run to Foxglove over its WebSocket protocol as it is "
+                        "logged: the log's channels, schemas and messages (docs/live.md)")
+    p.add_argument("--host", default=None, metavar="ADDR",
+                   help=f"--live: address to bind (default: {LIVE_HOST}, this machine only)")
+    p.add_argument("--port", type=int, default=None, metavar="N",
+                   help=f"--live: TCP port, 0: the OS picks one (default: {LIVE_PORT})")
+    p.add_argument("--realtime", action="store_true",
+                   help="pace simulated time to the wall clock (chunks of 0.05 s); prints "
+                        "the pacing jitter")
     p.set_defaults(func=cmd_run)
 
 
@@ -117,10 +129,11 @@ def cmd_run(args) -> int:
     overwrite = args.overwrite or args.out is None
     # a busy or occupied --out fails before the slow imports and the spec
     folder = preflight(DEFAULT_OUT if args.out is None else args.out, "run", overwrite=overwrite)
+    live = _start_live(args)            # a port in use fails here, the folder untouched
     from bbw_mj.runs.endings import exit_code, signal_of, signals_as_interrupts
     with signals_as_interrupts():
         try:
-            return _cmd_run(args, folder, overwrite)
+            return _cmd_run(args, folder, overwrite, live)
         except KeyboardInterrupt as err:
             import signal
             signum = signal_of(err)
@@ -130,9 +143,27 @@ def cmd_run(args) -> int:
             print(f"bbw-mj run: interrupted by {signal.Signals(signum).name}{where}",
                   file=sys.stderr)
             return exit_code("interrupted", signum)
+        finally:
+            if live is not None:
+                live.close()
 
 
-def _cmd_run(args, folder, overwrite) -> int:
+def _start_live(args):
+    """The --live server (None without --live), its address printed."""
+    if not args.live:
+        if args.host is not None or args.port is not None:
+            from bbw_mj.errors import ParameterError
+            raise ParameterError("--host/--port", args.host or args.port, "only with --live")
+        return None
+    from bbw_mj.logs.live import LiveServer
+    live = LiveServer(LIVE_HOST if args.host is None else args.host,
+                      LIVE_PORT if args.port is None else args.port)
+    print(f"live: {live.url} (open it in Foxglove: Open connection → Foxglove WebSocket)",
+          flush=True)
+    return live
+
+
+def _cmd_run(args, folder, overwrite, live=None) -> int:
     import json
 
     from bbw_mj.params.scenarios import BUILTIN
@@ -146,8 +177,11 @@ def _cmd_run(args, folder, overwrite) -> int:
         print(f"bbw-mj run: warning: {p.message}; suggested: {p.suggestion}",
               file=sys.stderr)
     progress = LoopProgress() if show_progress(args) else None
+    from bbw_mj.runs.live import Pacer
+    pacer = Pacer() if args.realtime else None
     out = execute(spec, folder, progress=progress, plots=not args.no_plots,
-                  argv=["bbw-mj", *args.argv], overwrite=overwrite, problems=problems)
+                  argv=["bbw-mj", *args.argv], overwrite=overwrite, problems=problems,
+                  live=live, pacer=pacer)
     m = out.metrics
     rows = [
         ("scenario / controller", f"{spec.scenario.name} / {spec.controller}", ""),
@@ -165,6 +199,8 @@ def _cmd_run(args, folder, overwrite) -> int:
         ("log", str(out.log), ""),
         ("summary", str(out.summary), ""),
     ] + [(f"plot: {k}", str(v), "") for k, v in out.plots.items()]
+    if pacer is not None:
+        rows.append(("realtime pacing", pacer.report(), ""))
     print_rows(rows)
     for w in json.loads(out.summary.read_text())["warnings"][len(problems):]:
         print(f"bbw-mj run: warning: {w['message']}", file=sys.stderr)

@@ -150,8 +150,9 @@ class McapSink:
     """Streams a run into an MCAP file (a :class:`bbw_mj.loop.simulate.Sink`)."""
 
     def __init__(self, path: str | Path, *, units: dict, attachments: dict[str, tuple[str, bytes]],
-                 metadata: dict[str, str]):
+                 metadata: dict[str, str], mirror=None):
         self.path = Path(path)
+        self.mirror = mirror      # a live run's LiveServer: gets all the writer writes
         self.units = units
         self.attachments = attachments
         self.metadata = metadata
@@ -166,6 +167,11 @@ class McapSink:
         chunk = int(max(32 * 1024, SIM_TIME_PER_CHUNK / info["control_period"] * per_sample))
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._file = open(self.path, "wb")
+        if self.mirror is not None:
+            from functools import partial
+
+            from bbw_mj.logs.live import MirroredWriter
+            Writer = partial(MirroredWriter, mirror=self.mirror)  # noqa: N806
         w = self._writer = Writer(self._file, chunk_size=chunk, compression=CompressionType.ZSTD,
                                   enable_crcs=True, enable_data_crcs=True)
         w.start(profile="", library="bbw-mj")

@@ -142,3 +142,6 @@ def add_rows(writer, log_time_ns: np.ndarray, payloads: list[tuple[int, np.ndarr
         _add_span(stats, "message_count", t_min, t_max, count)       # and the file's
         maybe_finalize()
         pos = last + 1
+    mirror = getattr(writer, "mirror_rows", None)     # a live run's tee (bbw_mj/logs/live.py)
+    if mirror is not None:
+        mirror(times, payloads)

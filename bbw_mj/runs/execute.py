@@ -87,7 +87,7 @@ class _GuardedSink:
 
 def execute(spec: RunSpec, out: str | Path, *, progress=None, plots: bool = True,
             argv=None, log_name: str = "run.mcap", overwrite: bool = False,
-            problems=None) -> RunOutput:
+            problems=None, live=None, pacer=None) -> RunOutput:
     """Run ``spec``; write ``run.mcap``, ``summary.json`` and the plots into ``out``.
 
     ``out`` must not hold another output unless ``overwrite`` (its files are then
@@ -104,16 +104,21 @@ def execute(spec: RunSpec, out: str | Path, *, progress=None, plots: bool = True
     The scenario's bounds and the validity guard (``problems``: the list of
     :func:`bbw_mj.runs.validity.check_run`, computed here when not given) are
     checked before the folder is touched: a refused input leaves it as it was.
+
+    ``live``: a :class:`bbw_mj.logs.live.LiveServer` that gets everything the log
+    writer writes; ``pacer``: a :class:`bbw_mj.runs.live.Pacer` (``--realtime``) put
+    before the log in the sinks.
     """
     from bbw_mj.runs.validity import check_run
     if problems is None:
         problems = check_run(spec)
     command = " ".join(argv) if argv else "bbw_mj.execute"
     with claim(out, "run", overwrite=overwrite, command=command) as folder:
-        return _execute(spec, folder, progress, plots, argv, log_name, problems)
+        return _execute(spec, folder, progress, plots, argv, log_name, problems, live, pacer)
 
 
-def _execute(spec, folder, progress, plots, argv, log_name, problems) -> RunOutput:
+def _execute(spec, folder, progress, plots, argv, log_name, problems, live=None,
+             pacer=None) -> RunOutput:
     from bbw_mj.errors import SimulationDiverged
     from bbw_mj.logs.atomic import write_atomic
     from bbw_mj.logs.mcap import McapSink
@@ -134,9 +139,10 @@ def _execute(spec, folder, progress, plots, argv, log_name, problems) -> RunOutp
     log_path, partial = out / log_name, out / (log_name + PARTIAL)
     folder.add(partial.name, log_path.name, "summary.json")
     sink = _GuardedSink(McapSink(partial, units=CHANNELS, attachments=attachments,
-                                 metadata=provenance(spec.sensors.seed, argv)), partial)
+                                 metadata=provenance(spec.sensors.seed, argv),
+                                 mirror=live), partial)
     guard = RunGuard(spec, sink, problems)   # validity warnings into /events and the summary
-    sinks = [sink, guard] + ([progress] if progress is not None else [])
+    sinks = [s for s in (pacer, sink, guard, progress) if s is not None]
     status, message, metrics, signum, failure = "ok", "", {}, None, None
     result, written, staging = None, {}, None
     try:
