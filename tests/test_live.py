@@ -19,20 +19,20 @@ import time
 import numpy as np
 import pytest
 
-pytest.importorskip("foxglove")
-from websockets.exceptions import ConnectionClosed  # noqa: E402
-from websockets.sync.client import connect  # noqa: E402
+from websockets.exceptions import ConnectionClosed, InvalidStatus
+from websockets.sync.client import connect
 
-from bbw_mj.logs.live import SUBPROTOCOL, LiveServer  # noqa: E402
-from bbw_mj.logs.mcap import McapSink, read_log  # noqa: E402
-from bbw_mj.loop.channels import CHANNELS  # noqa: E402
-from bbw_mj.runs.live import Pacer  # noqa: E402
+from bbw_mj.logs.live import LiveServer
+from bbw_mj.logs.mcap import McapSink, read_log
+from bbw_mj.loop.channels import CHANNELS
+from bbw_mj.runs.live import Pacer
 
 BINARY_SCHEMAS = ("protobuf", "flatbuffer")      # ws-protocol: base64 in the advertisement
 
 
 def log_contents(path):
-    """({channel id: (topic, encoding, schema name, schema encoding, schema bytes)},
+    """({channel id: (topic, encoding, schema name, schema encoding, schema bytes,
+    metadata items)},
     [(channel id, log time, payload)]) of an MCAP file."""
     from mcap.reader import make_reader
     with open(path, "rb") as f:
@@ -42,7 +42,8 @@ def log_contents(path):
         for cid, c in summary.channels.items():
             s = summary.schemas.get(c.schema_id)
             channels[cid] = (c.topic, c.message_encoding, s.name if s else "",
-                             s.encoding if s else "", s.data if s else b"")
+                             s.encoding if s else "", s.data if s else b"",
+                             tuple(sorted(c.metadata.items())))
         messages = [(m.channel_id, m.log_time, m.data) for _, _, m in reader.iter_messages(
             log_time_order=False)]
     return channels, messages
@@ -52,9 +53,9 @@ class Client:
     """A ws-protocol client: subscribes to every channel as it is advertised and keeps
     every message (channel id → [(log time, payload)]) until the server closes."""
 
-    def __init__(self, url: str, read: bool = True):
+    def __init__(self, url: str, read: bool = True, subprotocol: str = "foxglove.sdk.v1"):
         self._stack = contextlib.ExitStack()
-        self.ws = self._stack.enter_context(connect(url, subprotocols=[SUBPROTOCOL],
+        self.ws = self._stack.enter_context(connect(url, subprotocols=[subprotocol],
                                                     max_size=None, open_timeout=10))
         self.info = json.loads(self.ws.recv(timeout=10))
         self.channels: dict[int, dict] = {}
@@ -98,13 +99,14 @@ class Client:
 
     def advertised(self) -> list[tuple]:
         """The advertised channels as the log's (topic, encoding, schema name, schema
-        encoding, schema bytes)."""
+        encoding, schema bytes, metadata items)."""
         out = []
         for c in self.channels.values():
             enc = c.get("schemaEncoding", "")
             data = (base64.b64decode(c["schema"]) if enc in BINARY_SCHEMAS
                     else c["schema"].encode())
-            out.append((c["topic"], c["encoding"], c["schemaName"], enc, data))
+            out.append((c["topic"], c["encoding"], c["schemaName"], enc, data,
+                        tuple(sorted(c.get("metadata", {}).items()))))
         return sorted(out)
 
     def close(self):
@@ -156,7 +158,7 @@ def test_tee_mirrors_every_channel_and_message_of_the_writer(tmp_path):
         w = sink._writer
         sid = w.register_schema("test.Blob", "protobuf", b"\x0a\x04blob\xff\x00")
         blob = w.register_channel("/scene", "protobuf", sid, {"frame": "world"})
-        wait_for(lambda: len(client.channels) == 3 and server._listener.count == 3)
+        wait_for(lambda: len(client.channels) == 3 and len(server.subscribed_channels) == 3)
         w.add_message(blob, 7, b"\x00\x01\xfe", 7)
         rng = np.random.default_rng(3)
         names = ("gain_term", "error_term")
@@ -164,24 +166,33 @@ def test_tee_mirrors_every_channel_and_message_of_the_writer(tmp_path):
         rows = rng.normal(size=(120, len(CHANNELS)))
         rows[:, list(CHANNELS).index("time")] = np.arange(120) * 1e-4
         sink.samples(0, rows[:1], rng.normal(size=(1, 2)), terms_of)   # registers /controller
-        wait_for(lambda: len(client.channels) == 4 and server._listener.count == 4)
+        wait_for(lambda: len(client.channels) == 4 and len(server.subscribed_channels) == 4)
         sink.samples(1, rows[1:100], rng.normal(size=(99, 2)), terms_of)      # bulk rows
         for i in range(100, 120):                                               # per sample
             sink.sample(i, dict(zip(CHANNELS, rows[i].tolist())), terms_of(rng.normal(size=2)))
         sink.sample(120, dict(zip(CHANNELS, rows[119].tolist())), {"bad name": 1.0})  # JSON
-        wait_for(lambda: len(client.channels) == 5 and server._listener.count == 5)
+        wait_for(lambda: len(client.channels) == 5 and len(server.subscribed_channels) == 5)
         sink.sample(121, dict(zip(CHANNELS, rows[119].tolist())), {"bad name": np.nan})
         sink.warning(0.01, "a warning")
         sink.finish("ok")
         log_channels, log_messages = log_contents(tmp_path / "x.mcap")
         assert client.advertised() == sorted(log_channels.values())
+        assert ("/scene", "protobuf", "test.Blob", "protobuf", b"\x0a\x04blob\xff\x00",
+                (("frame", "world"),)) in client.advertised()
+        late = Client(server.url, subprotocol="foxglove.websocket.v1")  # ws-protocol's name
+        wait_for(lambda: len(late.channels) == 5)
+        assert late.ws.subprotocol == "foxglove.websocket.v1"
+        assert late.advertised() == client.advertised()
+        late.close()
+        with pytest.raises(InvalidStatus):                # no subprotocol: HTTP 400
+            connect(server.url, open_timeout=10)
         wait_for(lambda: sum(map(len, client.messages.values())) >= len(log_messages) - 3,
                  timeout=5, must=False)
         counts = assert_received_equal_log(client, log_channels, log_messages,
                                            ("/sample", "/controller", "/events", "/scene"))
         assert counts["/sample"] == 122 and counts["/scene"] == 1
-        assert counts["/controller"] == 119 + 1        # (the first CDR message preceded it)
-        assert counts["/events"] == 2                  # (start preceded the subscription)
+        # a channel's first message may precede the subscription (start, the first terms)
+        assert 119 + 1 <= counts["/controller"] <= 122 and 2 <= counts["/events"] <= 3
         client.close()
     finally:
         server.close()
@@ -230,7 +241,7 @@ def test_port_in_use_is_one_line_and_leaves_no_folder(tmp_path):
         proc = run_cli(tmp_path, "--port", str(s.getsockname()[1]))
         out, err = proc.communicate(timeout=60)
     assert proc.returncode == 2
-    assert err.count("\n") == 1 and "Address already in use" in err, err
+    assert err.count("\n") == 1 and "address already in use" in err.lower(), err
     assert "--live: cannot serve on ws://127.0.0.1:" in err
     assert not (tmp_path / "run").exists()
 

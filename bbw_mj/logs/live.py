@@ -1,37 +1,56 @@
 """A live run: what the MCAP log writer registers and writes, served over Foxglove's
-WebSocket protocol as it is written (docs/live.md).
+WebSocket protocol (ws-protocol v1) as it is written (docs/live.md).
 
 :class:`MirroredWriter` is the log's mcap ``Writer`` with a tee: every schema, channel
 and message it takes (``register_schema``, ``register_channel``, ``add_message`` and
 the bulk rows of :func:`bbw_mj.logs.mcap_bulk.add_rows`) goes to the log first and then
-to a :class:`LiveServer`, which re-creates each channel in a Foxglove SDK context of
-its own (same topic, message encoding, schema name, schema encoding, schema data and
-metadata) and logs each payload with the log's log time.  Nothing is fixed per topic.
+to a :class:`LiveServer`, which advertises each channel as it is registered (same topic,
+message encoding, schema name, schema encoding, schema data, metadata; binary schemas
+base64 as the protocol says) and sends each message to the clients subscribed to its
+channel with the log's log time.  Nothing is fixed per topic.
 
-The SDK's server sends to subscribed clients only, from its own threads; a client that
-reads too slowly loses its oldest messages (:data:`BACKLOG_MESSAGES` per client) and
-never holds the run up.  A failure of the live stream is printed once and ends the
-stream; the log goes on.
+The server (the ``websockets`` library) runs in a thread of its own.  The writer only
+hands it the messages, once per call; a client that reads too slowly loses its oldest
+messages (:data:`BACKLOG_MESSAGES`) and never holds the run up.  A failure of the live
+stream is printed once and ends the stream; the log goes on.
+
+Foxglove's own SDK server (``foxglove-sdk`` 0.30) was tried first: it sends a
+channel's advertisement before it records the channel for the client, so a subscribe
+that answers at once is dropped ("attempted to subscribe to unknown channel"), and
+every channel of a run is advertised while clients are connected.
 """
 
 from __future__ import annotations
 
+import asyncio
+import collections
+import json
+import struct
 import sys
+import threading
 import time
+from base64 import b64encode
 
 import numpy as np
 from mcap.writer import Writer
 
 from bbw_mj.errors import BbwError
 
-#: Messages queued per client before the oldest is dropped (about 3 s of a 10 kHz run's
-#: /sample and /controller; at most ~20 MB per client).
+#: Data messages queued per client before the oldest is dropped (about 3 s of a 10 kHz
+#: run's /sample and /controller; ~20 MB at most).
 BACKLOG_MESSAGES = 1 << 16
-#: s the server stays up after the run while a client is subscribed, so the final
-#: /events message and the last chunk reach it.
+#: s the server waits after the run for the clients' queues to empty (the final /events
+#: message and the last chunk), before it closes.
 DRAIN_S = 0.5
-#: The WebSocket subprotocol of the SDK's server (Foxglove's ws-protocol, "v1" messages).
-SUBPROTOCOL = "foxglove.sdk.v1"
+#: The WebSocket subprotocols spoken, first preferred: Foxglove SDK's name for ws-protocol
+#: v1, then the protocol's own.
+SUBPROTOCOLS = ("foxglove.sdk.v1", "foxglove.websocket.v1")
+#: Schema encodings sent base64 in an advertisement (ws-protocol spec); others as text.
+BINARY_SCHEMAS = ("protobuf", "flatbuffer")
+#: Frames written to a client at once (``Connection.send_context``: one write, one drain).
+SEND_BATCH = 256
+#: A message-data frame's header: opcode 1, subscription id, log time in ns.
+_MESSAGE_DATA = struct.Struct("<BIQ")
 
 
 class LiveError(BbwError):
@@ -43,45 +62,71 @@ def url(host: str, port: int) -> str:
     return f"ws://[{host}]:{port}" if ":" in host else f"ws://{host}:{port}"
 
 
-class _Subscriptions:
-    """The SDK's server listener: how many (client, channel) subscriptions are open."""
+def advertisement(channel_id: int, topic: str, message_encoding: str, schema, metadata):
+    """A channel of an ``advertise`` message; ``schema`` (name, encoding, data) or None."""
+    name, encoding, data = schema or ("", "", b"")
+    out = {"id": channel_id, "topic": topic, "encoding": message_encoding,
+           "schemaName": name,
+           "schema": b64encode(data).decode() if encoding in BINARY_SCHEMAS
+           else bytes(data).decode()}
+    if encoding:
+        out["schemaEncoding"] = encoding
+    if metadata:
+        out["metadata"] = dict(metadata)
+    return out
 
-    def __init__(self):
-        self.count = 0
 
-    def on_subscribe(self, client, channel) -> None:
-        self.count += 1
+class _Client:
+    """One connection: its subscriptions and its send queues (loop thread only)."""
 
-    def on_unsubscribe(self, client, channel) -> None:
-        self.count = max(0, self.count - 1)
+    def __init__(self, ws):
+        self.ws = ws
+        self.subscriptions: dict[int, int] = {}          # subscription id → channel id
+        self.control: collections.deque = collections.deque()
+        self.data: collections.deque = collections.deque(maxlen=BACKLOG_MESSAGES)
+        self.dropped = 0
+        self.wake = asyncio.Event()
+
+    def by_channel(self, channel_id: int) -> list[int]:
+        return [s for s, c in self.subscriptions.items() if c == channel_id]
 
 
 class LiveServer:
-    """A Foxglove WebSocket server on ``host:port`` (port 0: the OS picks one), fed by a
+    """A ws-protocol server on ``host:port`` (port 0: the OS picks one), fed by a
     :class:`MirroredWriter`; :attr:`url` is the bound address."""
 
     def __init__(self, host: str = "127.0.0.1", port: int = 8765):
-        if not (isinstance(port, int) and 0 <= port <= 65535):
+        if isinstance(port, bool) or not (isinstance(port, int) and 0 <= port <= 65535):
             raise LiveError(f"--port {port!r}: allowed 0 … 65535 (0: the OS picks one)")
-        import foxglove
-        self._foxglove = foxglove
-        self._context = foxglove.Context()      # this server's channels only, no other sink
-        self._listener = _Subscriptions()
-        try:
-            self._server = foxglove.start_server(
-                name="bbw-mj", host=host, port=port, context=self._context,
-                server_listener=self._listener, message_backlog_size=BACKLOG_MESSAGES)
-        except (RuntimeError, OverflowError, ValueError) as err:
-            raise LiveError(f"--live: cannot serve on {url(host, port)}: "
-                            f"{str(err).removeprefix('FoxgloveError: ')}") from None
-        self.host, self.port = host, self._server.port
-        self._schemas: dict[int, object] = {}       # the log's schema id → SDK Schema
-        self._channels: dict[int, object] = {}      # the log's channel id → SDK channel
+        self.host = host
         self.error: str | None = None
+        self._schemas: dict[int, tuple] = {}       # the log's schema id → (name, enc, data)
+        self._channels: dict[int, dict] = {}       # channel id → advertisement (loop thread)
+        self._clients: set[_Client] = set()
+        self._wanted: frozenset = frozenset()      # channel ids somebody subscribes to
+        self._loop = asyncio.new_event_loop()
+        self._thread = threading.Thread(target=self._loop.run_forever, daemon=True,
+                                        name="bbw-mj live server")
+        self._thread.start()
+        try:
+            self._server = asyncio.run_coroutine_threadsafe(
+                self._serve(host, port), self._loop).result(timeout=30)
+        except (OSError, OverflowError, ValueError) as err:
+            self._stop_loop()
+            reason = err.strerror if isinstance(err, OSError) and err.strerror else str(err)
+            raise LiveError(f"--live: cannot serve on {url(host, port)}: {reason}") from None
+        self.port = self._server.sockets[0].getsockname()[1]
 
     @property
     def url(self) -> str:
         return url(self.host, self.port)
+
+    @property
+    def subscribed_channels(self) -> frozenset:
+        """The ids of the channels some client subscribes to now."""
+        return self._wanted
+
+    # -- the writer's side (the run's thread) ------------------------------------------
 
     def _failed(self, what: str, err: Exception) -> None:
         """End the stream after its first failure (printed once); the log goes on."""
@@ -90,65 +135,170 @@ class LiveServer:
             print(f"bbw-mj: live stream stopped ({self.error}); the log goes on",
                   file=sys.stderr)
 
-    def schema(self, schema_id: int, name: str, encoding: str, data: bytes) -> None:
+    def _call(self, what: str, fn, *args) -> None:
         if self.error is None:
             try:
-                self._schemas[schema_id] = self._foxglove.Schema(
-                    name=name, encoding=encoding, data=bytes(data))
+                self._loop.call_soon_threadsafe(fn, *args)
             except Exception as err:  # noqa: BLE001 - the log must not fail with it
-                self._failed(f"schema {name}", err)
+                self._failed(what, err)
+
+    def schema(self, schema_id: int, name: str, encoding: str, data: bytes) -> None:
+        self._schemas[schema_id] = (name, encoding, bytes(data))
 
     def channel(self, channel_id: int, topic: str, message_encoding: str, schema_id: int,
                 metadata: dict | None = None) -> None:
         """Advertise a channel (schema id 0: schemaless, as in MCAP)."""
-        if self.error is None:
-            try:
-                self._channels[channel_id] = self._context._create_channel(
-                    topic, message_encoding=message_encoding,
-                    schema=self._schemas.get(schema_id) if schema_id else None,
-                    metadata=dict(metadata or {}))
-            except Exception as err:  # noqa: BLE001
-                self._failed(f"channel {topic}", err)
+        try:
+            ad = advertisement(channel_id, topic, message_encoding,
+                               self._schemas.get(schema_id) if schema_id else None, metadata)
+        except (UnicodeDecodeError, KeyError) as err:
+            self._failed(f"channel {topic}", err)
+            return
+        self._call("advertise", self._advertise, ad)
 
     def message(self, channel_id: int, log_time: int, data: bytes) -> None:
-        if self.error is None:
-            try:
-                channel = self._channels[channel_id]
-                if channel.has_sinks():
-                    channel.log(bytes(data), int(log_time))
-            except Exception as err:  # noqa: BLE001
-                self._failed("message", err)
+        if channel_id in self._wanted:
+            self._call("message", self._publish, [(channel_id, int(log_time), bytes(data))])
 
     def rows(self, log_time_ns: np.ndarray, payloads: list[tuple[int, np.ndarray]]) -> None:
         """The messages of :func:`bbw_mj.logs.mcap_bulk.add_rows`, in its order."""
-        if self.error is not None:
+        wanted = [(cid, data) for cid, data in payloads if cid in self._wanted]
+        if not wanted:
             return
-        try:
-            live = [(self._channels[cid], data) for cid, data in payloads]
-            live = [(ch, data.tobytes(), data.shape[1]) for ch, data in live if ch.has_sinks()]
-            if not live:
-                return
-            for i, t in enumerate(np.asarray(log_time_ns, dtype=np.int64).tolist()):
-                for channel, blob, size in live:
-                    channel.log(blob[i * size:(i + 1) * size], t)
-        except Exception as err:  # noqa: BLE001
-            self._failed("rows", err)
+        times = np.asarray(log_time_ns, dtype=np.int64).tolist()
+        batch = []
+        for cid, data in wanted:
+            blob, size = data.tobytes(), data.shape[1]
+            batch.append([(cid, t, blob[i * size:(i + 1) * size]) for i, t in enumerate(times)])
+        merged = [m for row in zip(*batch) for m in row]      # the log's order: row by row
+        self._call("rows", self._publish, merged)
 
     def close(self) -> None:
-        """Stop the server, after :data:`DRAIN_S` if a client is subscribed (a second
-        Ctrl-C cuts that wait short; the log is finished by then)."""
+        """Send what is queued (at most :data:`DRAIN_S`; a Ctrl-C cuts it short, the log
+        is finished by then), then close every connection and the server."""
         if self._server is None:
             return
         try:
-            if self._listener.count and self.error is None:
-                time.sleep(DRAIN_S)
-        except KeyboardInterrupt:
+            asyncio.run_coroutine_threadsafe(self._shutdown(), self._loop).result(
+                timeout=DRAIN_S + 5)
+        except (KeyboardInterrupt, TimeoutError, RuntimeError):
             pass
         finally:
-            for channel in self._channels.values():
-                channel.close()
-            self._server.stop()
             self._server = None
+            self._stop_loop()
+
+    def _stop_loop(self) -> None:
+        self._loop.call_soon_threadsafe(self._loop.stop)
+        self._thread.join(5)
+        if not self._thread.is_alive():
+            self._loop.close()
+
+    # -- the server's side (its thread) ------------------------------------------------
+
+    async def _serve(self, host: str, port: int):
+        from websockets.asyncio.server import serve
+        return await serve(self._handle, host, port, subprotocols=list(SUBPROTOCOLS),
+                           compression=None, max_size=1 << 20, close_timeout=1,
+                           ping_interval=None)
+
+    def _update_wanted(self) -> None:
+        self._wanted = frozenset(c for cl in self._clients for c in cl.subscriptions.values())
+
+    def _advertise(self, ad: dict) -> None:
+        self._channels[ad["id"]] = ad
+        text = json.dumps({"op": "advertise", "channels": [ad]})
+        for client in self._clients:
+            client.control.append(text)
+            client.wake.set()
+
+    def _publish(self, messages) -> None:
+        pack = _MESSAGE_DATA.pack
+        for client in self._clients:
+            subs: dict[int, list[int]] = {}
+            for cid, t, data in messages:
+                ids = subs.get(cid)
+                if ids is None:
+                    ids = subs[cid] = client.by_channel(cid)
+                for sid in ids:
+                    if len(client.data) == BACKLOG_MESSAGES:
+                        client.dropped += 1
+                    client.data.append(pack(1, sid, t) + data)
+            client.wake.set()
+
+    def _status(self, client: _Client, level: int, message: str) -> None:
+        """A ``status`` message to one client (level 0 info, 1 warning, 2 error)."""
+        client.control.append(json.dumps({"op": "status", "level": level,
+                                          "message": message}))
+        client.wake.set()
+
+    def _on_text(self, client: _Client, text: str) -> None:
+        try:
+            msg = json.loads(text)
+            op = msg["op"]
+        except (ValueError, KeyError, TypeError):
+            self._status(client, 2, "not a ws-protocol JSON message")
+            return
+        if op == "subscribe":
+            for sub in msg.get("subscriptions", ()):
+                sid, cid = sub.get("id"), sub.get("channelId")
+                if cid not in self._channels:
+                    self._status(client, 1, f"no channel {cid!r}")
+                elif not isinstance(sid, int) or sid in client.subscriptions:
+                    self._status(client, 1, f"subscription id {sid!r} is taken or invalid")
+                else:
+                    client.subscriptions[sid] = cid
+        elif op == "unsubscribe":
+            for sid in msg.get("subscriptionIds", ()):
+                client.subscriptions.pop(sid, None)
+        else:
+            self._status(client, 1, f"operation {op!r} is not supported by this server")
+        self._update_wanted()
+
+    async def _handle(self, ws) -> None:
+        client = _Client(ws)
+        client.control.append(json.dumps({
+            "op": "serverInfo", "name": "bbw-mj", "capabilities": [],
+            "metadata": {"subprotocol": ws.subprotocol or ""},
+            "sessionId": str(time.time_ns())}))
+        if self._channels:
+            client.control.append(json.dumps({"op": "advertise",
+                                              "channels": list(self._channels.values())}))
+        client.wake.set()
+        self._clients.add(client)
+        writer = asyncio.create_task(self._write(client))
+        try:
+            async for message in ws:
+                if isinstance(message, str):
+                    self._on_text(client, message)
+        except Exception:  # noqa: BLE001 - a broken connection ends that client only
+            pass
+        finally:
+            self._clients.discard(client)
+            self._update_wanted()
+            writer.cancel()
+
+    async def _write(self, client: _Client) -> None:
+        try:
+            while True:
+                await client.wake.wait()
+                client.wake.clear()
+                while client.control or client.data:
+                    async with client.ws.send_context():      # one write of many frames
+                        for _ in range(min(len(client.data), SEND_BATCH)):
+                            if client.control:
+                                client.ws.protocol.send_text(client.control.popleft().encode())
+                            client.ws.protocol.send_binary(client.data.popleft())
+                        while client.control:
+                            client.ws.protocol.send_text(client.control.popleft().encode())
+        except Exception:  # noqa: BLE001 - the reader's side sees the connection end
+            pass
+
+    async def _shutdown(self) -> None:
+        end = time.monotonic() + DRAIN_S
+        while any(c.control or c.data for c in self._clients) and time.monotonic() < end:
+            await asyncio.sleep(0.01)
+        self._server.close()
+        await self._server.wait_closed()
 
 
 class MirroredWriter(Writer):
