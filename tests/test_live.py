@@ -306,5 +306,39 @@ def test_pacer_python_loop_paces_every_0_05_s_with_a_fake_clock():
         now[0] += 0.001                              # 1 ms of work per sample
     assert len(pacer.lags) == 5
     assert sleeps == pytest.approx([0.045] * 4)
-    assert max(pacer.lags) == pytest.approx(0.0)
+    assert max(pacer.lags) == pytest.approx(0.0) and pacer.late == 0
     assert "p50 0.00 ms" in pacer.report()
+
+
+def test_a_live_stream_failure_is_one_warning_and_the_log_goes_on(tmp_path, capsys):
+    server = LiveServer("127.0.0.1", 0)
+    try:
+        sink = McapSink(tmp_path / "x.mcap", units=CHANNELS, attachments={}, metadata={},
+                        mirror=server)
+        sink.start({"control_period": 1e-4, "duration": 0.0})
+        for topic in ("/bad", "/worse"):          # a text schema that is not UTF-8
+            sid = sink._writer.register_schema("bad", "jsonschema", b"\xff\xfe")
+            sink._writer.register_channel(topic, "json", sid)
+        sink.sample(0, dict.fromkeys(CHANNELS, 0.0), {"k": 1.0})
+        sink.finish("ok")
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and "live stream stopped (channel /bad:" in err
+        assert "the log goes on" in err and server.error.startswith("channel /bad")
+        log = read_log(tmp_path / "x.mcap")
+        assert log.status == "ok" and log.samples == 1
+    finally:
+        server.close()
+
+
+def test_pacer_counts_the_points_a_slow_simulation_reaches_late():
+    now = [0.0]
+    pacer = Pacer(clock=lambda: now[0], sleep=lambda dt: pytest.fail("slept while behind"))
+    pacer.start({"control_period": 1e-2})
+    for k in range(21):                              # 20 ms of work per 10 ms sample
+        pacer.sample(k, {}, {})
+        now[0] += 0.02
+    assert pacer.late == 4                           # every point after the first
+    assert pacer.lags == pytest.approx([0.0, 0.05, 0.10, 0.15, 0.20])
+    s = pacer.stats()
+    assert s["realtime_factor"] == pytest.approx(0.2 / 0.4)
+    assert s["p50_s"] == pytest.approx(0.10) and s["max_s"] == pytest.approx(0.20)

@@ -151,9 +151,10 @@ def cmd_run(args) -> int:
 def _start_live(args):
     """The --live server (None without --live), its address printed."""
     if not args.live:
-        if args.host is not None or args.port is not None:
-            from bbw_mj.errors import ParameterError
-            raise ParameterError("--host/--port", args.host or args.port, "only with --live")
+        for flag, value in (("--host", args.host), ("--port", args.port)):
+            if value is not None:
+                from bbw_mj.errors import ParameterError
+                raise ParameterError(flag, value, "only with --live")
         return None
     from bbw_mj.logs.live import LiveServer
     live = LiveServer(LIVE_HOST if args.host is None else args.host,

@@ -25,6 +25,8 @@ from __future__ import annotations
 import asyncio
 import collections
 import json
+import os
+import socket
 import struct
 import sys
 import threading
@@ -113,7 +115,9 @@ class LiveServer:
                 self._serve(host, port), self._loop).result(timeout=30)
         except (OSError, OverflowError, ValueError) as err:
             self._stop_loop()
-            reason = err.strerror if isinstance(err, OSError) and err.strerror else str(err)
+            reason = (err.strerror if isinstance(err, socket.gaierror)     # unknown host
+                      else os.strerror(err.errno) if getattr(err, "errno", None)
+                      else str(err))
             raise LiveError(f"--live: cannot serve on {url(host, port)}: {reason}") from None
         self.port = self._server.sockets[0].getsockname()[1]
 
