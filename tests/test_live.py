@@ -18,7 +18,6 @@ import time
 
 import numpy as np
 import pytest
-
 from websockets.exceptions import ConnectionClosed, InvalidStatus
 from websockets.sync.client import connect
 
@@ -162,7 +161,7 @@ def test_tee_mirrors_every_channel_and_message_of_the_writer(tmp_path):
         w.add_message(blob, 7, b"\x00\x01\xfe", 7)
         rng = np.random.default_rng(3)
         names = ("gain_term", "error_term")
-        terms_of = lambda row: dict(zip(names, row.tolist()))  # noqa: E731
+        terms_of = lambda row: dict(zip(names, row.tolist()))
         rows = rng.normal(size=(120, len(CHANNELS)))
         rows[:, list(CHANNELS).index("time")] = np.arange(120) * 1e-4
         sink.samples(0, rows[:1], rng.normal(size=(1, 2)), terms_of)   # registers /controller
@@ -239,7 +238,7 @@ def test_port_in_use_is_one_line_and_leaves_no_folder(tmp_path):
         s.bind(("127.0.0.1", 0))
         s.listen()
         proc = run_cli(tmp_path, "--port", str(s.getsockname()[1]))
-        out, err = proc.communicate(timeout=60)
+        _, err = proc.communicate(timeout=60)
     assert proc.returncode == 2
     assert err.count("\n") == 1 and "address already in use" in err.lower(), err
     assert "--live: cannot serve on ws://127.0.0.1:" in err
@@ -265,7 +264,7 @@ def test_slow_and_vanishing_clients_and_sigint_leave_a_finished_log(tmp_path):
         again = Client(url)                         # the server still serves
         wait_for(lambda: len(again.messages) >= 2, timeout=10)
         proc.send_signal(signal.SIGINT)
-        out, err = proc.communicate(timeout=60)
+        _, err = proc.communicate(timeout=60)
     finally:
         proc.kill()
     assert proc.returncode == 130, err

@@ -274,7 +274,7 @@ class LiveServer:
             async for message in ws:
                 if isinstance(message, str):
                     self._on_text(client, message)
-        except Exception:  # noqa: BLE001 - a broken connection ends that client only
+        except Exception:  # noqa: BLE001, S110 - a broken connection ends that client only
             pass
         finally:
             self._clients.discard(client)
@@ -294,7 +294,7 @@ class LiveServer:
                             client.ws.protocol.send_binary(client.data.popleft())
                         while client.control:
                             client.ws.protocol.send_text(client.control.popleft().encode())
-        except Exception:  # noqa: BLE001 - the reader's side sees the connection end
+        except Exception:  # noqa: BLE001, S110 - the reader's side sees the connection end
             pass
 
     async def _shutdown(self) -> None:

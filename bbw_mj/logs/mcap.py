@@ -171,7 +171,7 @@ class McapSink:
             from functools import partial
 
             from bbw_mj.logs.live import MirroredWriter
-            Writer = partial(MirroredWriter, mirror=self.mirror)  # noqa: N806
+            Writer = partial(MirroredWriter, mirror=self.mirror)
         w = self._writer = Writer(self._file, chunk_size=chunk, compression=CompressionType.ZSTD,
                                   enable_crcs=True, enable_data_crcs=True)
         w.start(profile="", library="bbw-mj")

@@ -31,7 +31,7 @@ class Pacer:
 
     def start(self, info: dict) -> None:
         self.period = info["control_period"]
-        self.every = max(1, int(round(PACE_S / self.period)))
+        self.every = max(1, round(PACE_S / self.period))
         self.lags, self.simulated, self.late = [], 0.0, 0
         self.t0 = None
 
