@@ -341,3 +341,29 @@ def test_pacer_counts_the_points_a_slow_simulation_reaches_late():
     s = pacer.stats()
     assert s["realtime_factor"] == pytest.approx(0.2 / 0.4)
     assert s["p50_s"] == pytest.approx(0.10) and s["max_s"] == pytest.approx(0.20)
+
+
+def test_a_client_that_does_not_read_never_holds_the_writer_up(capsys):
+    from bbw_mj.logs import live
+    server = LiveServer("127.0.0.1", 0)
+    try:
+        server.channel(1, "/sample", "cdr", 0)
+        slow = Client(server.url, read=False)
+        wait_for(lambda: server.subscribed_channels == {1})
+        rows = np.zeros((1000, 240), dtype=np.uint8)
+        times = np.arange(1000, dtype=np.int64)
+        worst = 0.0
+        for _ in range(2 * live.BACKLOG_MESSAGES // 1000):   # twice the client's backlog
+            t = time.perf_counter()
+            server.rows(times, [(1, rows)])
+            worst = max(worst, time.perf_counter() - t)
+        wait_for(lambda: server.dropped > 0, timeout=20)
+        assert worst < 0.5                                    # s: a call hands over, no wait
+    finally:
+        t = time.perf_counter()
+        server.close()
+        closed_in = time.perf_counter() - t
+    assert closed_in < live.DRAIN_S + 2.5                     # drain, then a 1 s close timeout
+    err = capsys.readouterr().err
+    assert f"live: {server.dropped} messages dropped for clients that read too slowly" in err
+    slow.stop.set()

@@ -86,7 +86,6 @@ class _Client:
         self.subscriptions: dict[int, int] = {}          # subscription id → channel id
         self.control: collections.deque = collections.deque()
         self.data: collections.deque = collections.deque(maxlen=BACKLOG_MESSAGES)
-        self.dropped = 0
         self.wake = asyncio.Event()
 
     def by_channel(self, channel_id: int) -> list[int]:
@@ -106,6 +105,7 @@ class LiveServer:
         self._channels: dict[int, dict] = {}       # channel id → advertisement (loop thread)
         self._clients: set[_Client] = set()
         self._wanted: frozenset = frozenset()      # channel ids somebody subscribes to
+        self.dropped = 0           # messages dropped for clients that read too slowly
         self._loop = asyncio.new_event_loop()
         self._thread = threading.Thread(target=self._loop.run_forever, daemon=True,
                                         name="bbw-mj live server")
@@ -179,7 +179,8 @@ class LiveServer:
 
     def close(self) -> None:
         """Send what is queued (at most :data:`DRAIN_S`; a Ctrl-C cuts it short, the log
-        is finished by then), then close every connection and the server."""
+        is finished by then), then close every connection and the server; say how many
+        messages slow clients missed, if any."""
         if self._server is None:
             return
         try:
@@ -190,6 +191,9 @@ class LiveServer:
         finally:
             self._server = None
             self._stop_loop()
+        if self.dropped:
+            print(f"bbw-mj: live: {self.dropped} messages dropped for clients that read too "
+                  "slowly (the log has them all)", file=sys.stderr)
 
     def _stop_loop(self) -> None:
         self._loop.call_soon_threadsafe(self._loop.stop)
@@ -225,7 +229,7 @@ class LiveServer:
                     ids = subs[cid] = client.by_channel(cid)
                 for sid in ids:
                     if len(client.data) == BACKLOG_MESSAGES:
-                        client.dropped += 1
+                        self.dropped += 1
                     client.data.append(pack(1, sid, t) + data)
             client.wake.set()
 
@@ -301,6 +305,9 @@ class LiveServer:
         end = time.monotonic() + DRAIN_S
         while any(c.control or c.data for c in self._clients) and time.monotonic() < end:
             await asyncio.sleep(0.01)
+        for client in list(self._clients):
+            if client.control or client.data or client.ws.transport.get_write_buffer_size():
+                client.ws.transport.abort()   # it does not read: no closing handshake
         self._server.close()
         await self._server.wait_closed()
 
