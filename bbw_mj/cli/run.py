@@ -51,6 +51,9 @@ def register(sub) -> None:
     p.add_argument("--from", dest="from_log", default=None, metavar="LOG",
                    help="rerun the case recorded in LOG (bit for bit)")
     p.add_argument("--no-plots", action="store_true", help="skip the review plots")
+    p.add_argument("--scene-rate", type=float, default=100.0, metavar="HZ",
+                   help="rate of the log's 3D channels for Foxglove (/tf, /scene/*), Hz of "
+                        "simulated time; 0 = none (default: %(default)g)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--strict", action="store_true",
                    help="refuse (exit 2) a run whose physics step or control rate does not "
@@ -147,7 +150,8 @@ def _cmd_run(args, folder, overwrite) -> int:
               file=sys.stderr)
     progress = LoopProgress() if show_progress(args) else None
     out = execute(spec, folder, progress=progress, plots=not args.no_plots,
-                  argv=["bbw-mj", *args.argv], overwrite=overwrite, problems=problems)
+                  argv=["bbw-mj", *args.argv], overwrite=overwrite, problems=problems,
+                  scene_rate=args.scene_rate)
     m = out.metrics
     rows = [
         ("scenario / controller", f"{spec.scenario.name} / {spec.controller}", ""),

@@ -10,6 +10,9 @@ Layout (docs/logs.md):
   (``/sample.piston.piston_position``);
 * ``/controller``: the controller's named internal terms, CDR with a schema
   made from the first sample's names (JSON for names ROS does not allow);
+* ``/tf``, ``/scene/rig``, ``/scene/state``: the rig for Foxglove's 3D panel in
+  Foxglove's protobuf schemas, when the sink is given a ``scene``
+  (:mod:`bbw_mj.logs.scene3d`); :func:`read_log` skips them;
 * ``/events``: run start, MuJoCo warnings and the final status with its
   diagnostic message (``ok``, ``diverged``, ``interrupted``, ``error``), JSON;
 * attachments: ``model.xml`` (compiled MJCF of the run), ``params.toml``
@@ -39,6 +42,7 @@ import numpy as np
 
 from bbw_mj.errors import BbwError
 from bbw_mj.logs.mcap_bulk import add_rows
+from bbw_mj.logs.scene3d import TOPICS as SCENE_TOPICS
 
 #: Group → channels of ``bbw_mj.loop.channels.CHANNELS`` it carries: the nested messages of a
 #: ``/sample`` message (and, in the earlier layout, one topic each).
@@ -150,8 +154,11 @@ class McapSink:
     """Streams a run into an MCAP file (a :class:`bbw_mj.loop.simulate.Sink`)."""
 
     def __init__(self, path: str | Path, *, units: dict, attachments: dict[str, tuple[str, bytes]],
-                 metadata: dict[str, str]):
+                 metadata: dict[str, str], scene=None):
+        """``scene``: the 3D channels (a :class:`bbw_mj.logs.scene3d.SceneChannels`), or
+        None for none."""
         self.path = Path(path)
+        self.scene = scene
         self.units = units
         self.attachments = attachments
         self.metadata = metadata
@@ -179,6 +186,8 @@ class McapSink:
              "properties": {"time": {"type": "number"}, "kind": {"type": "string"},
                             "message": {"type": "string"}}}).encode())
         self._event_channel = w.register_channel("/events", "json", sid)
+        if self.scene is not None:
+            self.scene.start(w, info["control_period"])
         now = time.time_ns()
         for name, (media, data) in self.attachments.items():
             w.add_attachment(create_time=now, log_time=0, name=name, media_type=media, data=data)
@@ -227,6 +236,12 @@ class McapSink:
                                 *[_json_number(float(v)) for v in terms.values()])).encode()
         add(cid, ns, data, ns)
         self._last_time = t
+        if self.scene is not None and index % self.scene.every == 0:
+            self._scene_frame(values)
+
+    def _scene_frame(self, values) -> None:
+        from bbw_mj.logs.scene3d import INPUTS
+        self.scene.frame(*[float(values[k]) for k in INPUTS])
 
     def samples(self, start: int, rows: np.ndarray, terms: np.ndarray, terms_of) -> None:
         """A chunk of samples at once: ``rows`` (one per sample, columns in the order of
@@ -247,6 +262,21 @@ class McapSink:
         if packer is None or len(keys) != terms.shape[1]:        # JSON terms: row by row
             for i in range(len(rows)):
                 self.sample(start + i, dict(zip(names, rows[i].tolist())), terms_of(terms[i]))
+            return
+        if self.scene is None:
+            self._bulk(names, cid, rows, terms)
+            return
+        every = self.scene.every
+        a = 0
+        for i in range((-start) % every, len(rows), every):     # display samples: rows, then 3D
+            self._bulk(names, cid, rows[a:i + 1], terms[a:i + 1])
+            self._scene_frame(dict(zip(names, rows[i].tolist())))
+            a = i + 1
+        self._bulk(names, cid, rows[a:], terms[a:])
+
+    def _bulk(self, names, cid, rows, terms) -> None:
+        """The /sample and /controller messages of ``rows`` (CDR terms) in one block."""
+        if not len(rows):
             return
         t = rows[:, names.index("time")]
         sample_cols = [names.index("time")] + [names.index(f) for f in self._sample_fields]
@@ -546,6 +576,8 @@ def read_log(path: str | Path, *, stream: bool = False) -> LogData:
                 if topic == "/events":
                     events.append(_event(payload.data))
                     continue
+                if topic in SCENE_TOPICS and encoding == "protobuf":
+                    continue                 # the 3D channels: for Foxglove, not arrays
                 entry = by_channel.setdefault(cid, (topic, encoding, schema, [], []))
                 entry[3].append(payload.data)
                 entry[4].append(payload.log_time)

@@ -87,7 +87,7 @@ class _GuardedSink:
 
 def execute(spec: RunSpec, out: str | Path, *, progress=None, plots: bool = True,
             argv=None, log_name: str = "run.mcap", overwrite: bool = False,
-            problems=None) -> RunOutput:
+            problems=None, scene_rate: float = 100.0) -> RunOutput:
     """Run ``spec``; write ``run.mcap``, ``summary.json`` and the plots into ``out``.
 
     ``out`` must not hold another output unless ``overwrite`` (its files are then
@@ -104,16 +104,22 @@ def execute(spec: RunSpec, out: str | Path, *, progress=None, plots: bool = True
     The scenario's bounds and the validity guard (``problems``: the list of
     :func:`bbw_mj.runs.validity.check_run`, computed here when not given) are
     checked before the folder is touched: a refused input leaves it as it was.
+
+    ``scene_rate`` (Hz of simulated time; 0 = none): the rate of the log's 3D
+    channels for Foxglove (:mod:`bbw_mj.logs.scene3d`), checked before the folder too.
     """
+    from bbw_mj.logs.scene3d import display_every
     from bbw_mj.runs.validity import check_run
+    if scene_rate != 0:
+        display_every(scene_rate, spec.control_period)
     if problems is None:
         problems = check_run(spec)
     command = " ".join(argv) if argv else "bbw_mj.execute"
     with claim(out, "run", overwrite=overwrite, command=command) as folder:
-        return _execute(spec, folder, progress, plots, argv, log_name, problems)
+        return _execute(spec, folder, progress, plots, argv, log_name, problems, scene_rate)
 
 
-def _execute(spec, folder, progress, plots, argv, log_name, problems) -> RunOutput:
+def _execute(spec, folder, progress, plots, argv, log_name, problems, scene_rate) -> RunOutput:
     from bbw_mj.errors import SimulationDiverged
     from bbw_mj.logs.atomic import write_atomic
     from bbw_mj.logs.mcap import McapSink
@@ -133,8 +139,14 @@ def _execute(spec, folder, progress, plots, argv, log_name, problems) -> RunOutp
     }
     log_path, partial = out / log_name, out / (log_name + PARTIAL)
     folder.add(partial.name, log_path.name, "summary.json")
+    scene = None
+    if scene_rate:
+        from bbw_mj.logs.scene3d import SceneChannels
+        from bbw_mj.rig.scene import RigScene
+        scene = SceneChannels(RigScene.from_testbed(spec.testbed), scene_rate)
     sink = _GuardedSink(McapSink(partial, units=CHANNELS, attachments=attachments,
-                                 metadata=provenance(spec.sensors.seed, argv)), partial)
+                                 metadata=provenance(spec.sensors.seed, argv), scene=scene),
+                        partial)
     guard = RunGuard(spec, sink, problems)   # validity warnings into /events and the summary
     sinks = [sink, guard] + ([progress] if progress is not None else [])
     status, message, metrics, signum, failure = "ok", "", {}, None, None

@@ -1,0 +1,182 @@
+"""The rig in the log for Foxglove's 3D panel: frame transforms and scene entities.
+
+Foxglove's own schemas (``foxglove.messages`` of the foxglove-sdk package),
+protobuf encoded, schema = the FileDescriptorSet the package gives
+(docs/logs.md, "The 3D channels"):
+
+* ``/tf`` (``foxglove.FrameTransforms``): every body in its parent's frame
+  (``world`` → ``pedal`` → ``pad``, ``world`` → ``cylinder`` → ``piston``) at the
+  display rate;
+* ``/scene/rig`` (``foxglove.SceneUpdate``): one entity per geom of the compiled
+  model and per hinge pivot, in its body's frame (``frame_locked``), once at t = 0;
+* ``/scene/state`` (``foxglove.SceneUpdate``): the chambers (``chamber_1`` cap side,
+  ``chamber_2`` rod side, lengths from the piston position, colour from p1 and p2)
+  and the pad force as an arrow (``pad_force``) at the display rate; each message
+  replaces the last one whole.
+
+Display samples are every ``round(1 / (rate · control period))``-th control sample
+from sample 0, so the rate is the requested one rounded to a whole divisor of the
+control rate (the channel metadata ``rate_hz`` says which).  The geometry and poses
+come from a source such as :class:`bbw_mj.rig.scene.RigScene` (plain numbers).
+"""
+
+from __future__ import annotations
+
+import math
+
+from bbw_mj.errors import BbwError
+
+TF_TOPIC, RIG_TOPIC, STATE_TOPIC = "/tf", "/scene/rig", "/scene/state"
+TOPICS = (TF_TOPIC, RIG_TOPIC, STATE_TOPIC)
+#: The logged channels a display sample reads (bbw_mj.loop.channels names, SI).
+INPUTS = ("time", "pedal_angle", "piston_position", "p1", "p2", "pad_force")
+DEFAULT_RATE = 100.0        # Hz of simulated time
+#: Arrow length per newton of pad force, m/N (1 kN → 0.1 m), a quarter of it the head.
+ARROW_M_PER_N = 1e-4
+ARROW_HEAD_FRACTION = 0.25
+ARROW_SHAFT_DIAMETER, ARROW_HEAD_DIAMETER = 0.004, 0.010       # m
+CHAMBER_ALPHA = 0.85
+
+
+class SceneRateError(BbwError, ValueError):
+    """A display rate the 3D channels cannot have."""
+
+
+def display_every(rate_hz: float, control_period: float) -> int:
+    """Control samples per display sample for ``rate_hz`` (> 0, ≤ the control rate)."""
+    control_rate = 1.0 / control_period
+    if not (isinstance(rate_hz, (int, float)) and math.isfinite(rate_hz)
+            and 0.0 < rate_hz <= control_rate * (1 + 1e-9)):
+        raise SceneRateError(f"--scene-rate {rate_hz!r}: allowed 0 (no 3D channels) or "
+                             f"0 < rate <= the control rate {control_rate:g} Hz")
+    return max(1, int(round(control_rate / rate_hz)))
+
+
+def pressure_color(p: float, lo: float, hi: float) -> tuple[float, float, float, float]:
+    """RGBA of pressure ``p`` (Pa) on a blue (``lo``) → red (``hi``) scale, clipped:
+    red rises and blue falls monotonically with p; NaN is grey."""
+    if not math.isfinite(p):
+        return (0.5, 0.5, 0.5, CHAMBER_ALPHA)
+    f = min(max((p - lo) / (hi - lo), 0.0), 1.0) if hi > lo else 0.0
+    return (f, 0.15, 1.0 - f, CHAMBER_ALPHA)
+
+
+def _stamp(ns: int):
+    from foxglove.messages import Timestamp
+    return Timestamp(sec=ns // 1_000_000_000, nsec=ns % 1_000_000_000)
+
+
+def _quat(quat):
+    """A foxglove Quaternion of MuJoCo's (w, x, y, z)."""
+    from foxglove.messages import Quaternion
+    w, x, y, z = quat
+    return Quaternion(x=x, y=y, z=z, w=w)
+
+
+def _pose(pos, quat):
+    from foxglove.messages import Pose, Vector3
+    return Pose(position=Vector3(x=pos[0], y=pos[1], z=pos[2]), orientation=_quat(quat))
+
+
+def _color(rgba):
+    from foxglove.messages import Color
+    return Color(r=rgba[0], g=rgba[1], b=rgba[2], a=rgba[3])
+
+
+def _shape_entity(shape, stamp):
+    """A SceneEntity of one geom or pivot: MuJoCo sizes (half sizes, radius and
+    half-length) as Foxglove's full bounding-box sizes; a capsule is a cylinder with
+    a sphere at each end."""
+    from foxglove.messages import (CubePrimitive, CylinderPrimitive, SceneEntity,
+                                   SpherePrimitive, Vector3)
+    a, b, c = shape.size
+    color, pose = _color(shape.rgba), _pose(shape.pos, shape.quat)
+    cubes, spheres, cylinders = [], [], []
+    if shape.kind == "box":
+        cubes.append(CubePrimitive(pose=pose, size=Vector3(x=2 * a, y=2 * b, z=2 * c),
+                                   color=color))
+    elif shape.kind in ("sphere", "ellipsoid"):
+        size = (a, a, a) if shape.kind == "sphere" else (a, b, c)
+        spheres.append(SpherePrimitive(pose=pose, size=Vector3(
+            x=2 * size[0], y=2 * size[1], z=2 * size[2]), color=color))
+    else:                               # cylinder, capsule: radius a, half-length b, along z
+        cylinders.append(CylinderPrimitive(pose=pose, size=Vector3(x=2 * a, y=2 * a, z=2 * b),
+                                           bottom_scale=1.0, top_scale=1.0, color=color))
+        if shape.kind == "capsule":
+            w, x, y, z = shape.quat      # the capsule's z axis in its body's frame
+            axis = (2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y))
+            for sign in (-1.0, 1.0):
+                end = [p + sign * b * u for p, u in zip(shape.pos, axis)]
+                spheres.append(SpherePrimitive(pose=_pose(end, shape.quat),
+                                               size=Vector3(x=2 * a, y=2 * a, z=2 * a),
+                                               color=color))
+    return SceneEntity(timestamp=stamp, frame_id=shape.frame, id=shape.id, frame_locked=True,
+                       cubes=cubes, spheres=spheres, cylinders=cylinders)
+
+
+class SceneChannels:
+    """The 3D channels of one log: registered with, and written through, the log's
+    mcap writer (:class:`bbw_mj.logs.mcap.McapSink` calls it)."""
+
+    def __init__(self, source, rate_hz: float = DEFAULT_RATE):
+        self.source, self.rate_hz = source, rate_hz
+        self.every = 1
+        self._channels: dict[str, int] = {}
+
+    def start(self, writer, control_period: float) -> None:
+        """Register the schemas and channels; write the rig's geometry at t = 0."""
+        from foxglove.messages import FrameTransforms, SceneUpdate
+        self.every = display_every(self.rate_hz, control_period)
+        rate = f"{1.0 / (self.every * control_period):.12g}"
+        self._writer = writer
+        for topic, cls in ((TF_TOPIC, FrameTransforms), (RIG_TOPIC, SceneUpdate),
+                           (STATE_TOPIC, SceneUpdate)):
+            schema = cls.get_schema()
+            sid = writer.register_schema(schema.name, schema.encoding, schema.data)
+            meta = {"rate_hz": rate} if topic != RIG_TOPIC else {"rate_hz": "once, at t = 0"}
+            self._channels[topic] = writer.register_channel(topic, "protobuf", sid, meta)
+        stamp = _stamp(0)
+        update = SceneUpdate(entities=[_shape_entity(s, stamp)
+                                       for s in (*self.source.geoms, *self.source.pivots)])
+        writer.add_message(self._channels[RIG_TOPIC], 0, update.encode(), 0)
+
+    def frame(self, t: float, pedal_angle: float, piston_position: float, p1: float,
+              p2: float, pad_force: float) -> None:
+        """The /tf and /scene/state messages of one display sample (SI inputs)."""
+        from foxglove.messages import (ArrowPrimitive, CylinderPrimitive, FrameTransform,
+                                       FrameTransforms, SceneEntity, SceneUpdate, Vector3)
+        ns = int(round(t * 1e9))
+        stamp = _stamp(ns)
+        src = self.source
+        poses = src.poses(pedal_angle, piston_position)
+        tf = FrameTransforms(transforms=[FrameTransform(
+            timestamp=stamp, parent_frame_id=parent, child_frame_id=child,
+            translation=Vector3(x=tr[0], y=tr[1], z=tr[2]), rotation=_quat(q))
+            for parent, child, tr, q in poses])
+        piston = next(tr for _, child, tr, _ in poses if child == "piston")
+        lo, hi = src.pressure_range
+        chambers = []
+        for k, ((along, length), p) in enumerate(zip(src.chambers(piston), (p1, p2)), start=1):
+            pos, quat = src.chamber_pose(along)
+            chambers.append(SceneEntity(
+                timestamp=stamp, frame_id="cylinder", id=f"chamber_{k}", frame_locked=True,
+                cylinders=[CylinderPrimitive(
+                    pose=_pose(pos, quat), size=Vector3(x=src.bore, y=src.bore, z=length),
+                    bottom_scale=1.0, top_scale=1.0, color=_color(pressure_color(p, lo, hi)))]))
+        frame_id, site, x_axis, along_x, against_x = src.force_site
+        force = pad_force if math.isfinite(pad_force) else 0.0
+        length = abs(force) * ARROW_M_PER_N
+        sign = 1.0 if force >= 0 else -1.0
+        tail = [s - sign * length * u for s, u in zip(site, x_axis)]    # the tip at the pad
+        arrow = ArrowPrimitive(pose=_pose(tail, along_x if force >= 0 else against_x),
+                               shaft_length=length * (1 - ARROW_HEAD_FRACTION),
+                               head_length=length * ARROW_HEAD_FRACTION,
+                               shaft_diameter=ARROW_SHAFT_DIAMETER,
+                               head_diameter=ARROW_HEAD_DIAMETER,
+                               color=_color((1.0, 0.55, 0.0, 1.0)))
+        state = SceneUpdate(entities=[*chambers, SceneEntity(
+            timestamp=stamp, frame_id=frame_id, id="pad_force", frame_locked=True,
+            arrows=[arrow])])
+        add = self._writer.add_message
+        add(self._channels[TF_TOPIC], ns, tf.encode(), ns)
+        add(self._channels[STATE_TOPIC], ns, state.encode(), ns)

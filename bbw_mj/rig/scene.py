@@ -1,0 +1,168 @@
+"""The rig as a 3D scene: geometry from the compiled model, body poses from logged channels.
+
+:class:`RigScene` reads every geom, hinge pivot and body of the compiled rig
+(:func:`bbw_mj.rig.spec.build_model`) once, and turns a logged pedal angle φ (rad)
+and piston position s_k (m) into the pose of each body in its parent's frame
+(:meth:`RigScene.poses`) with a private ``MjData`` and ``mj_kinematics``: MuJoCo's
+kinematic tree is the one source of the poses.  The cylinder's swing angle is
+the one that points the barrel's axis from its mount C at the rod eye E(φ).  It
+also lays out the two chambers along the barrel for a piston position
+(:meth:`RigScene.chambers`).  Plain numbers only: the log writer
+(:mod:`bbw_mj.logs.scene3d`) encodes them as Foxglove messages.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+from bbw_mj.params.testbed import Testbed
+
+#: Display size of a hinge pivot: a pin along the joint axis, m (not in the MJCF).
+PIVOT_DIAMETER = 0.012
+PIVOT_LENGTH = 0.05
+#: The frame the rig's root bodies hang from.
+WORLD = "world"
+
+_KINDS = {mujoco.mjtGeom.mjGEOM_BOX: "box", mujoco.mjtGeom.mjGEOM_CYLINDER: "cylinder",
+          mujoco.mjtGeom.mjGEOM_CAPSULE: "capsule", mujoco.mjtGeom.mjGEOM_SPHERE: "sphere",
+          mujoco.mjtGeom.mjGEOM_ELLIPSOID: "ellipsoid"}
+
+
+@dataclass(frozen=True)
+class Shape:
+    """One displayed solid in a body's frame: a geom or a pivot pin (SI units).
+
+    ``kind``: box, cylinder, capsule, sphere or ellipsoid; ``size``: MuJoCo's geom
+    size (half-sizes for a box, radius and half-length for a cylinder or capsule);
+    ``pos`` (m) and ``quat`` (w, x, y, z) in the frame of body ``frame``.
+    """
+
+    id: str
+    frame: str
+    kind: str
+    size: tuple[float, float, float]
+    pos: tuple[float, float, float]
+    quat: tuple[float, float, float, float]
+    rgba: tuple[float, float, float, float]
+
+
+def _name(model, kind, i: int, fallback: str) -> str:
+    return mujoco.mj_id2name(model, kind, i) or f"{fallback}{i}"
+
+
+class RigScene:
+    """Geometry and poses of a compiled rig (see the module docstring)."""
+
+    def __init__(self, model: mujoco.MjModel, testbed: Testbed):
+        self.model, self.data = model, mujoco.MjData(model)
+        body = lambda i: WORLD if i == 0 else _name(model, mujoco.mjtObj.mjOBJ_BODY, i, "body")
+        self.bodies = [body(i) for i in range(1, model.nbody)]
+        self.parents = [body(int(model.body_parentid[i])) for i in range(1, model.nbody)]
+        self.geoms = [Shape(_name(model, mujoco.mjtObj.mjOBJ_GEOM, g, "geom"),
+                            body(int(model.geom_bodyid[g])), _KINDS[int(model.geom_type[g])],
+                            tuple(map(float, model.geom_size[g])),
+                            tuple(map(float, model.geom_pos[g])),
+                            tuple(map(float, model.geom_quat[g])),
+                            tuple(map(float, model.geom_rgba[g])))
+                      for g in range(model.ngeom)]
+        self.pivots = []
+        for j in range(model.njnt):
+            if model.jnt_type[j] != mujoco.mjtJoint.mjJNT_HINGE:
+                continue
+            quat = np.zeros(4)
+            mujoco.mju_quatZ2Vec(quat, model.jnt_axis[j].astype(float))
+            self.pivots.append(Shape(
+                "pivot:" + _name(model, mujoco.mjtObj.mjOBJ_JOINT, j, "joint"),
+                body(int(model.jnt_bodyid[j])), "cylinder",
+                (PIVOT_DIAMETER / 2, PIVOT_LENGTH / 2, 0.0),
+                tuple(map(float, model.jnt_pos[j])), tuple(map(float, quat)),
+                (0.55, 0.45, 0.2, 1.0)))
+        adr = lambda name: int(model.jnt_qposadr[model.joint(name).id])
+        self._q_pedal, self._q_swing = adr("pedal_hinge"), adr("cylinder_pivot")
+        self._q_piston = adr("piston_slide")
+        self._cylinder = model.body("cylinder").id
+        self._swing_axis = model.jnt_axis[model.joint("cylinder_pivot").id].astype(float)
+        self._eye = model.site("rod_eye").id
+        site = model.site("pedal_pad")
+        site_quat, flipped, x = site.quat.astype(float), np.zeros(4), np.zeros(3)
+        mujoco.mju_mulQuat(flipped, site_quat, np.array([0.0, 0.0, 0.0, 1.0]))  # 180° about z
+        mujoco.mju_rotVecQuat(x, np.array([1.0, 0.0, 0.0]), site_quat)
+        #: The pad-force sensor's site: body, position (m), its x axis (the push) and the
+        #: orientations pointing along +x and -x (w, x, y, z), in the body's frame.
+        self.force_site = (body(int(site.bodyid[0])), tuple(map(float, site.pos)),
+                           tuple(map(float, x)), tuple(map(float, site_quat)),
+                           tuple(map(float, flipped)))
+        barrel, rod = model.geom("barrel"), model.geom("rod")
+        # The barrel's axis (its geom z) in the cylinder frame; the chambers lie along it.
+        rot = np.zeros(9)
+        mujoco.mju_quat2Mat(rot, barrel.quat)
+        self._axis = rot.reshape(3, 3)[:, 2].copy()
+        self._barrel = (barrel.pos.astype(float).copy(), float(barrel.size[1]))
+        mujoco.mju_quat2Mat(rot, rod.quat)
+        self._rod = (rod.pos.astype(float).copy(), rot.reshape(3, 3)[:, 2].copy(),
+                     float(rod.size[1]))
+        #: Chamber diameter (the bore, m) and the pressure range of the colour scale (Pa).
+        self.bore = float(testbed.cylinder.bore)
+        self.pressure_range = (float(testbed.fluid.p_tank), float(testbed.fluid.p_supply))
+
+    @classmethod
+    def from_testbed(cls, testbed: Testbed) -> "RigScene":
+        from bbw_mj.rig.spec import build_model
+        return cls(build_model(testbed), testbed)
+
+    def _swing_angle(self) -> float:
+        """The cylinder pivot angle that points the barrel's x axis at the rod eye (rad),
+        from the current kinematics with the pivot at 0."""
+        d = self.data
+        c = self._cylinder
+        x0 = d.xmat[c].reshape(3, 3)[:, 0]
+        axis = d.xmat[c].reshape(3, 3) @ self._swing_axis
+        to_eye = d.site_xpos[self._eye] - d.xpos[c]
+        return math.atan2(float(axis @ np.cross(x0, to_eye)), float(x0 @ to_eye))
+
+    def poses(self, pedal_angle: float, piston_position: float) -> list[tuple]:
+        """(parent, child, translation m, quaternion w x y z) of every body in its parent's
+        frame at pedal angle φ (rad) and piston position s_k (m)."""
+        d = self.data
+        d.qpos[:] = 0.0
+        d.qpos[self._q_pedal] = pedal_angle
+        d.qpos[self._q_piston] = piston_position
+        mujoco.mj_kinematics(self.model, d)
+        d.qpos[self._q_swing] = self._swing_angle()
+        mujoco.mj_kinematics(self.model, d)
+        out, inv, q = [], np.zeros(4), np.zeros(4)
+        for i, (child, parent) in enumerate(zip(self.bodies, self.parents), start=1):
+            p = int(self.model.body_parentid[i])
+            rel = d.xpos[i] - d.xpos[p]
+            t = d.xmat[p].reshape(3, 3).T @ rel
+            mujoco.mju_negQuat(inv, d.xquat[p])
+            mujoco.mju_mulQuat(q, inv, d.xquat[i])
+            out.append((parent, child, tuple(map(float, t)), tuple(map(float, q))))
+        return out
+
+    def chambers(self, piston_translation: tuple) -> list[tuple[float, float]]:
+        """(centre, length) along the barrel's axis in the cylinder frame (m) of chamber 1
+        (cap side, from the barrel's closed end to the piston head) and chamber 2 (rod
+        side, from the head to the barrel's open end), for the piston body at
+        ``piston_translation`` (m, in the cylinder frame, as :meth:`poses` gives it;
+        the rod is parallel to the barrel)."""
+        centre, half = self._barrel
+        rod_pos, rod_axis, rod_half = self._rod
+        ends = [float(self._axis @ (np.asarray(piston_translation) + rod_pos
+                                    + sign * rod_half * rod_axis - centre))
+                for sign in (-1.0, 1.0)]
+        head, outer = sorted(ends, key=abs)          # the rod leaves the barrel at ``outer``
+        side = 1.0 if outer >= 0 else -1.0           # v = side·u: the open end at v = +half
+        v = min(max(side * head, -half), half)
+        return [(side * (v - half) / 2, v + half), (side * (v + half) / 2, half - v)]
+
+    def chamber_pose(self, along: float) -> tuple[tuple, tuple]:
+        """(position m, quaternion) in the cylinder frame of a point ``along`` m from the
+        barrel's centre on its axis, oriented as the barrel geom."""
+        centre, _ = self._barrel
+        return (tuple(map(float, centre + along * self._axis)),
+                tuple(map(float, self.model.geom("barrel").quat)))
