@@ -222,7 +222,9 @@ def test_same_inputs_same_seed_bit_identical_messages(reference_testbed, tmp_pat
 
     a = raw(execute(spec, tmp_path / "a", plots=False).log)
     b = raw(execute(spec, tmp_path / "b", plots=False).log)
-    assert a == b and len(a[0]) == 2 * 301 + 2      # sample + terms per sample, 2 events
+    # sample + terms per sample, 2 events; the 3D channels: the rig once, /tf and
+    # /scene/state at 100 Hz (samples 0, 100, 200, 300)
+    assert a == b and len(a[0]) == 2 * 301 + 2 + 1 + 2 * 4
 
 
 def test_message_templates_write_what_json_dumps_writes():

@@ -1,0 +1,86 @@
+"""Cost of the log's 3D channels (/tf, /scene/rig, /scene/state): run time and log size.
+
+Run: ``python benchmarks/bench_scene.py [--duration S] [--rate HZ] [--repeat 3]``.  Runs
+the default ``bbw-mj run`` case (fast-apply, feedback linearization, 10 kHz; the
+scenario's duration unless ``--duration``) through :func:`bbw_mj.runs.execute.execute`
+without plots, with the 3D channels at ``--rate`` and without them (``scene_rate=0``),
+interleaved in one process, best of ``--repeat``; prints both wall times, their ratio,
+both log sizes, and the cost of one display sample and of the setup (model build,
+geometry message) measured on their own.
+"""
+
+from __future__ import annotations
+
+import argparse
+import io
+import tempfile
+import time
+from pathlib import Path
+
+from mcap.writer import CompressionType, Writer
+
+from bbw_mj.feel.profile import load_feel_profile
+from bbw_mj.logs.scene3d import SceneChannels
+from bbw_mj.params.scenarios import BUILTIN
+from bbw_mj.params.testbed import load_testbed
+from bbw_mj.rig.scene import RigScene
+from bbw_mj.runs.execute import execute
+from bbw_mj.runs.spec import RunSpec
+
+
+def timed_run(spec, folder, rate):
+    t0 = time.perf_counter()
+    out = execute(spec, folder, plots=False, scene_rate=rate, overwrite=True)
+    return time.perf_counter() - t0, out.log.stat().st_size
+
+
+def parts(tb, n=2000):
+    """(setup s: scene from the testbed + channels + geometry, s per display sample)."""
+    t0 = time.perf_counter()
+    scene = SceneChannels(RigScene.from_testbed(tb), 100.0)
+    writer = Writer(io.BytesIO(), compression=CompressionType.ZSTD)
+    writer.start()
+    scene.start(writer, 1e-4)
+    setup = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    for i in range(n):
+        scene.frame(i * 0.01, 0.1 * (i % 10) / 10, 0.03, 4e6, 6e6, 100.0 + i % 7)
+    return setup, (time.perf_counter() - t0) / n
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--duration", type=float, default=None, help="s (default: the scenario's)")
+    ap.add_argument("--rate", type=float, default=100.0, help="3D display rate, Hz")
+    ap.add_argument("--repeat", type=int, default=3)
+    args = ap.parse_args()
+    tb = load_testbed()
+    spec = RunSpec.for_setting(tb, load_feel_profile("conventional"), BUILTIN["fast-apply"],
+                               duration=args.duration)
+    duration = args.duration if args.duration is not None else spec.scenario.duration
+    with tempfile.TemporaryDirectory() as tmp:
+        timed_run(RunSpec.for_setting(tb, spec.feel, spec.scenario, duration=0.02),
+                  Path(tmp) / "warm", args.rate)                  # imports, caches
+        offs, ons = [], []
+        for _ in range(args.repeat):            # interleaved; the least disturbed counts
+            offs.append(timed_run(spec, Path(tmp) / "off", 0.0))
+            ons.append(timed_run(spec, Path(tmp) / "on", args.rate))
+    (off, size_off), (on, size_on) = min(offs), min(ons)
+    setup, per_frame = parts(tb)
+    frames = int(duration * args.rate) + 1
+    print(f"fast-apply, {duration:g} s simulated, 10 kHz control, execute() without plots, "
+          f"best of {args.repeat}")
+    print(f"  run without 3D channels   {off:8.3f} s wall   log {size_off / 1e6:7.3f} MB")
+    print(f"  run with 3D at {args.rate:g} Hz    {on:8.3f} s wall   log {size_on / 1e6:7.3f} MB")
+    print(f"  time ratio                {on / off:8.4f}   (target <= 1.05)")
+    print(f"  size ratio                {size_on / size_off:8.4f}   "
+          f"(+{(size_on - size_off) / 1e3:.1f} kB, {(size_on - size_off) / frames:.0f} B "
+          "per display sample)")
+    print(f"  measured alone: setup {setup * 1e3:.1f} ms, one display sample "
+          f"{per_frame * 1e6:.1f} us; x {frames} samples + setup = "
+          f"{(setup + frames * per_frame) * 1e3:.1f} ms = "
+          f"{(setup + frames * per_frame) / off * 100:.2f} % of the run")
+
+
+if __name__ == "__main__":
+    main()

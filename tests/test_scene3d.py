@@ -1,0 +1,275 @@
+"""The 3D channels of a log (/tf, /scene/rig, /scene/state), decoded as Foxglove does:
+with the MCAP project's protobuf decoder from the FileDescriptorSet each schema carries."""
+
+from __future__ import annotations
+
+import math
+import subprocess
+import sys
+
+import mujoco
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+from mcap_protobuf.decoder import DecoderFactory
+
+from bbw_mj.feel.profile import load_feel_profile
+from bbw_mj.logs.mcap import McapSink, read_log
+from bbw_mj.logs.scene3d import (
+    ARROW_M_PER_N,
+    TOPICS,
+    SceneChannels,
+    SceneRateError,
+    display_every,
+    pressure_color,
+)
+from bbw_mj.loop.channels import CHANNELS
+from bbw_mj.loop.simulate import simulate
+from bbw_mj.params.scenarios import BUILTIN
+from bbw_mj.rig.scene import RigScene
+from bbw_mj.rig.spec import build_model
+from bbw_mj.runs.execute import execute
+from bbw_mj.runs.spec import RunSpec
+
+RATE = 200.0          # Hz; at the 10 kHz control rate every 50th sample
+
+
+def _spec(tb, duration=0.1):
+    return RunSpec.for_setting(tb, load_feel_profile("conventional"), BUILTIN["fast-apply"],
+                               setting="realistic", duration=duration)
+
+
+def _write(spec, path, *, compiled=True, rate=RATE):
+    sink = McapSink(path, units=CHANNELS, attachments={}, metadata={"case": "scene"},
+                    scene=SceneChannels(RigScene.from_testbed(spec.testbed), rate))
+    simulate(spec.testbed, spec.feel, spec.scenario, spec.build_controller(),
+             sensors=spec.sensors, controller_testbed=spec.controller_model,
+             duration=spec.duration, sinks=[sink], record=False, compiled=compiled)
+    return path
+
+
+def _decoded(path):
+    """{topic: [(log time ns, decoded message)]} of the 3D channels, and the channels."""
+    out = {t: [] for t in TOPICS}
+    with open(path, "rb") as fh:
+        reader = make_reader(fh, decoder_factories=[DecoderFactory()])
+        channels = reader.get_summary().channels
+        for _, channel, message, decoded in reader.iter_decoded_messages(topics=list(TOPICS)):
+            out[channel.topic].append((message.log_time, decoded))
+    return out, channels
+
+
+@pytest.fixture(scope="module")
+def run(reference_testbed, tmp_path_factory):
+    spec = _spec(reference_testbed)
+    path = _write(spec, tmp_path_factory.mktemp("scene") / "a.mcap")
+    decoded, channels = _decoded(path)
+    log = read_log(path)
+    ch = log.channels()
+    ns = np.rint(ch["time"] * 1e9).astype(np.int64)
+    return spec, path, decoded, channels, ch, {int(t): i for i, t in enumerate(ns)}
+
+
+def test_schemas_are_foxgloves_protobuf(run):
+    _, _, _, channels, _, _ = run
+    with open(run[1], "rb") as fh:
+        summary = make_reader(fh).get_summary()
+    kinds = {c.topic: (c.message_encoding, summary.schemas[c.schema_id].name,
+                       summary.schemas[c.schema_id].encoding)
+             for c in channels.values() if c.topic in TOPICS}
+    assert kinds == {"/tf": ("protobuf", "foxglove.FrameTransforms", "protobuf"),
+                     "/scene/rig": ("protobuf", "foxglove.SceneUpdate", "protobuf"),
+                     "/scene/state": ("protobuf", "foxglove.SceneUpdate", "protobuf")}
+
+
+def test_frame_transforms_at_the_stated_rate(run):
+    spec, _, decoded, channels, ch, _ = run
+    every = display_every(RATE, spec.control_period)
+    assert every == 50
+    expected = np.rint(ch["time"][::every] * 1e9).astype(np.int64)
+    for topic in ("/tf", "/scene/state"):
+        times = np.array([t for t, _ in decoded[topic]])
+        assert np.array_equal(times, expected), topic
+        stamps = [m.transforms[0].timestamp if topic == "/tf" else m.entities[0].timestamp
+                  for _, m in decoded[topic]]
+        assert [s.seconds * 10**9 + s.nanos for s in stamps] == expected.tolist()
+    assert np.allclose(np.diff(expected) * 1e-9, 1 / RATE, rtol=0, atol=1e-9)
+    meta = {c.topic: c.metadata for c in channels.values()}
+    assert float(meta["/tf"]["rate_hz"]) == RATE
+    assert [t for t, _ in decoded["/scene/rig"]] == [0]         # the geometry, once
+
+
+def _by_child(msg):
+    return {t.child_frame_id: t for t in msg.transforms}
+
+
+def test_pedal_rotation_is_the_logged_angle(run):
+    _, _, decoded, _, ch, index = run
+    moved = 0.0
+    for t, msg in decoded["/tf"]:
+        tf = _by_child(msg)["pedal"]
+        assert tf.parent_frame_id == "world"
+        q = tf.rotation
+        assert q.x == 0.0 and q.z == 0.0            # a turn about the hinge axis (0, -1, 0)
+        phi = ch["pedal_angle"][index[t]]
+        assert 2 * math.atan2(-q.y, q.w) == pytest.approx(phi, abs=1e-14)
+        moved = max(moved, abs(phi))
+    assert moved > 0.02                              # the pedal did turn (rad)
+
+
+def test_piston_translation_is_the_logged_position(run, reference_testbed):
+    _, _, decoded, _, ch, index = run
+    model = build_model(reference_testbed)
+    zero = model.body("piston").pos
+    axis = model.jnt_axis[model.joint("piston_slide").id]
+    for t, msg in decoded["/tf"]:
+        tf = _by_child(msg)["piston"]
+        assert tf.parent_frame_id == "cylinder"
+        v = tf.translation
+        s = ch["piston_position"][index[t]]
+        assert np.allclose(np.array([v.x, v.y, v.z]) - zero, s * axis, rtol=0, atol=1e-15)
+
+
+def test_the_rod_end_meets_the_rod_eye(run, reference_testbed):
+    """The cylinder's swing puts the piston's rod end on the lever's rod eye (to the
+    logged loop gap): the frames compose into the closed linkage."""
+    _, _, decoded, _, ch, index = run
+    scene = RigScene.from_testbed(reference_testbed)
+    m, d = scene.model, scene.data
+    for t, msg in decoded["/tf"]:
+        scene.poses(ch["pedal_angle"][index[t]], ch["piston_position"][index[t]])
+        gap = np.linalg.norm(d.site_xpos[m.site("rod_eye").id] - d.site_xpos[m.site("rod_end").id])
+        assert gap < 1e-5
+
+
+def _primitives(entity):
+    return ([(c.size.x, c.size.y, c.size.z) for c in entity.cubes],
+            [(c.size.x, c.size.y, c.size.z) for c in entity.cylinders],
+            [(c.size.x, c.size.y, c.size.z) for c in entity.spheres])
+
+
+def test_one_entity_per_geom_with_its_size(run, reference_testbed):
+    _, _, decoded, _, _, _ = run
+    model = build_model(reference_testbed)
+    (_, update), = decoded["/scene/rig"]
+    entities = {e.id: e for e in update.entities}
+    names = [mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_GEOM, g) for g in range(model.ngeom)]
+    assert sorted(names) == ["barrel", "lever", "pad", "rod"]
+    assert set(names) <= set(entities)
+    assert set(entities) - set(names) == {"pivot:pedal_hinge", "pivot:cylinder_pivot"}
+    for g, name in enumerate(names):
+        e, (a, b, c) = entities[name], model.geom_size[g]
+        assert e.frame_id == mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_BODY,
+                                               model.geom_bodyid[g])
+        assert e.frame_locked
+        cubes, cylinders, spheres = _primitives(e)
+        kind = model.geom_type[g]
+        if kind == mujoco.mjtGeom.mjGEOM_BOX:
+            assert cubes == [(2 * a, 2 * b, 2 * c)] and not cylinders and not spheres
+        elif kind == mujoco.mjtGeom.mjGEOM_CYLINDER:
+            assert cylinders == [(2 * a, 2 * a, 2 * b)] and not cubes and not spheres
+        else:
+            assert kind == mujoco.mjtGeom.mjGEOM_CAPSULE
+            assert cylinders == [(2 * a, 2 * a, 2 * b)] and spheres == [(2 * a,) * 3] * 2
+        p = e.cubes[0].pose if e.cubes else e.cylinders[0].pose
+        assert np.allclose([p.position.x, p.position.y, p.position.z], model.geom_pos[g])
+        assert np.allclose([p.orientation.w, p.orientation.x, p.orientation.y,
+                            p.orientation.z], model.geom_quat[g])
+
+
+def _state(decoded):
+    for t, msg in decoded["/scene/state"]:
+        yield t, {e.id: e for e in msg.entities}
+
+
+def test_chamber_colour_follows_the_pressure(run, reference_testbed):
+    _, _, decoded, _, ch, index = run
+    lo, hi = reference_testbed.fluid.p_tank, reference_testbed.fluid.p_supply
+    pairs = []
+    for t, ents in _state(decoded):
+        for k, name in ((1, "p1"), (2, "p2")):
+            p = ch[name][index[t]]
+            c = ents[f"chamber_{k}"].cylinders[0].color
+            assert c.r == pytest.approx((p - lo) / (hi - lo), abs=1e-12)
+            pairs.append((p, c.r, c.b))
+    pairs.sort()
+    p, r, b = map(np.array, zip(*pairs))
+    assert np.ptp(p) > 2e6                      # the pressures moved by more than 20 bar
+    assert np.all(np.diff(r) >= 0) and np.all(np.diff(b) <= 0) and r[-1] > r[0]
+
+
+def test_pressure_colour_is_clipped_and_monotonic():
+    ps = np.linspace(-1e6, 2e7, 301)
+    reds = [pressure_color(p, 1e5, 1e7)[0] for p in ps]
+    assert np.all(np.diff(reds) >= 0) and reds[0] == 0.0 and reds[-1] == 1.0
+    assert pressure_color(math.nan, 1e5, 1e7)[:3] == (0.5, 0.5, 0.5)
+
+
+def test_chambers_follow_the_piston(run, reference_testbed):
+    _, _, decoded, _, ch, index = run
+    barrel_length = 2 * build_model(reference_testbed).geom("barrel").size[1]
+    dead = []
+    for t, ents in _state(decoded):
+        l1 = ents["chamber_1"].cylinders[0].size.z
+        l2 = ents["chamber_2"].cylinders[0].size.z
+        assert l1 + l2 == pytest.approx(barrel_length, abs=1e-15)
+        dead.append(l1 - ch["piston_position"][index[t]])
+    assert np.ptp(dead) < 1e-15                   # chamber 1 grows as the piston extends
+
+
+def test_arrow_length_follows_the_pad_force(run):
+    _, _, decoded, _, ch, index = run
+    forces = []
+    for t, ents in _state(decoded):
+        e = ents["pad_force"]
+        assert e.frame_id == "pad"
+        a, = e.arrows
+        f = ch["pad_force"][index[t]]
+        assert a.shaft_length + a.head_length == pytest.approx(abs(f) * ARROW_M_PER_N, abs=1e-12)
+        tip = a.pose.position.x + math.copysign(a.shaft_length + a.head_length, f)
+        assert tip == pytest.approx(0.0, abs=1e-12)           # the tip at the pad's site
+        forces.append(f)
+    assert max(forces) > 50.0
+
+
+def test_compiled_and_python_paths_write_the_same_file(reference_testbed, tmp_path):
+    spec = _spec(reference_testbed, duration=0.03)
+    a = _write(spec, tmp_path / "py.mcap", compiled=False, rate=1000.0).read_bytes()
+    b = _write(spec, tmp_path / "jit.mcap", compiled=True, rate=1000.0).read_bytes()
+    assert a == b
+
+
+def _channel_set(path):
+    with open(path, "rb") as fh:
+        s = make_reader(fh).get_summary()
+    return {(c.topic, c.message_encoding, s.schemas[c.schema_id].name)
+            for c in s.channels.values()}
+
+
+def test_scene_off_leaves_the_other_channels_as_they_were(reference_testbed, tmp_path):
+    spec = _spec(reference_testbed, duration=0.03)
+    on = execute(spec, tmp_path / "on", plots=False).log
+    off = execute(spec, tmp_path / "off", plots=False, scene_rate=0).log
+    with_scene, without = _channel_set(on), _channel_set(off)
+    assert {t for t, _, _ in with_scene - without} == set(TOPICS)
+    assert without <= with_scene and not {t for t, _, _ in without} & set(TOPICS)
+    a, b = read_log(on), read_log(off)
+    for name, arr in b.channels().items():
+        assert np.array_equal(a.channels()[name], arr, equal_nan=True), name
+    assert a.events == b.events
+
+
+@pytest.mark.parametrize("rate", [-1.0, math.nan, math.inf, 20000.0])
+def test_a_bad_rate_is_refused(rate):
+    with pytest.raises(SceneRateError, match="--scene-rate"):
+        display_every(rate, 1e-4)
+
+
+def test_cli_refuses_a_bad_rate_before_touching_the_folder(tmp_path):
+    out = tmp_path / "r"
+    p = subprocess.run([sys.executable, "-m", "bbw_mj.cli", "run", "--out", str(out),
+                        "--duration", "0.01", "--scene-rate", "-5", "--quiet", "--no-plots"],
+                       capture_output=True, text=True)
+    assert p.returncode == 2
+    assert p.stderr.strip().count("\n") == 0 and "--scene-rate -5.0" in p.stderr
+    assert "Traceback" not in p.stderr and not out.exists()
