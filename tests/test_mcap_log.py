@@ -197,8 +197,9 @@ def test_memory_flat_in_run_length(tmp_path):
 def test_foxglove_layout_refers_to_logged_fields():
     from bbw_mj.logs.mcap import TOPICS
     layout = json.loads((Path(__file__).resolve().parents[1] / "docs" / "foxglove-layout.json").read_text())
-    paths = [p["value"] for cfg in layout["configById"].values() for p in cfg["paths"]]
-    paths += [cfg["xAxisPath"]["value"] for cfg in layout["configById"].values() if "xAxisPath" in cfg]
+    plots = [cfg for k, cfg in layout["configById"].items() if k.startswith("Plot!")]
+    paths = [p["value"] for cfg in plots for p in cfg["paths"]]
+    paths += [cfg["xAxisPath"]["value"] for cfg in plots if "xAxisPath" in cfg]
     assert len(paths) >= 10
     for p in paths:
         topic, group, field = p.split(".")

@@ -269,7 +269,27 @@ def test_cli_refuses_a_bad_rate_before_touching_the_folder(tmp_path):
     out = tmp_path / "r"
     p = subprocess.run([sys.executable, "-m", "bbw_mj.cli", "run", "--out", str(out),
                         "--duration", "0.01", "--scene-rate", "-5", "--quiet", "--no-plots"],
-                       capture_output=True, text=True)
+                       capture_output=True, text=True, check=False)
     assert p.returncode == 2
     assert p.stderr.strip().count("\n") == 0 and "--scene-rate -5.0" in p.stderr
     assert "Traceback" not in p.stderr and not out.exists()
+
+
+def _panels(node):
+    return [node] if isinstance(node, str) else _panels(node["first"]) + _panels(node["second"])
+
+
+def test_the_layout_has_a_3d_panel_of_the_logged_topics(run):
+    import json
+    from pathlib import Path
+    layout = json.loads((Path(__file__).resolve().parents[1] / "docs" /
+                         "foxglove-layout.json").read_text())
+    panels = _panels(layout["layout"])
+    assert sorted(panels) == sorted(layout["configById"])      # every panel laid out
+    threed = [k for k in panels if k.startswith("3D!")]
+    assert len(threed) == 1 and len(panels) > 1
+    cfg = layout["configById"][threed[0]]
+    assert set(cfg["topics"]) == {"/scene/rig", "/scene/state"} <= set(TOPICS)
+    _, _, decoded, _, _, _ = run
+    frames = {t.parent_frame_id for _, m in decoded["/tf"] for t in m.transforms}
+    assert cfg["followTf"] in frames and cfg["layers"]["grid"]["frameId"] in frames

@@ -38,6 +38,18 @@ ARROW_SHAFT_DIAMETER, ARROW_HEAD_DIAMETER = 0.004, 0.010       # m
 CHAMBER_ALPHA = 0.85
 
 
+_FM = None
+
+
+def _fm():
+    """``foxglove.messages``, imported on first use (15 ms; most commands write no log)."""
+    global _FM
+    if _FM is None:
+        import foxglove.messages
+        _FM = foxglove.messages
+    return _FM
+
+
 class SceneRateError(BbwError, ValueError):
     """A display rate the 3D channels cannot have."""
 
@@ -62,56 +74,55 @@ def pressure_color(p: float, lo: float, hi: float) -> tuple[float, float, float,
 
 
 def _stamp(ns: int):
-    from foxglove.messages import Timestamp
-    return Timestamp(sec=ns // 1_000_000_000, nsec=ns % 1_000_000_000)
+    fm = _fm()
+    return fm.Timestamp(sec=ns // 1_000_000_000, nsec=ns % 1_000_000_000)
 
 
 def _quat(quat):
     """A foxglove Quaternion of MuJoCo's (w, x, y, z)."""
-    from foxglove.messages import Quaternion
+    fm = _fm()
     w, x, y, z = quat
-    return Quaternion(x=x, y=y, z=z, w=w)
+    return fm.Quaternion(x=x, y=y, z=z, w=w)
 
 
 def _pose(pos, quat):
-    from foxglove.messages import Pose, Vector3
-    return Pose(position=Vector3(x=pos[0], y=pos[1], z=pos[2]), orientation=_quat(quat))
+    fm = _fm()
+    return fm.Pose(position=fm.Vector3(x=pos[0], y=pos[1], z=pos[2]), orientation=_quat(quat))
 
 
 def _color(rgba):
-    from foxglove.messages import Color
-    return Color(r=rgba[0], g=rgba[1], b=rgba[2], a=rgba[3])
+    fm = _fm()
+    return fm.Color(r=rgba[0], g=rgba[1], b=rgba[2], a=rgba[3])
 
 
 def _shape_entity(shape, stamp):
     """A SceneEntity of one geom or pivot: MuJoCo sizes (half sizes, radius and
     half-length) as Foxglove's full bounding-box sizes; a capsule is a cylinder with
     a sphere at each end."""
-    from foxglove.messages import (CubePrimitive, CylinderPrimitive, SceneEntity,
-                                   SpherePrimitive, Vector3)
+    fm = _fm()
     a, b, c = shape.size
     color, pose = _color(shape.rgba), _pose(shape.pos, shape.quat)
     cubes, spheres, cylinders = [], [], []
     if shape.kind == "box":
-        cubes.append(CubePrimitive(pose=pose, size=Vector3(x=2 * a, y=2 * b, z=2 * c),
-                                   color=color))
+        cubes.append(fm.CubePrimitive(pose=pose, color=color,
+                                      size=fm.Vector3(x=2 * a, y=2 * b, z=2 * c)))
     elif shape.kind in ("sphere", "ellipsoid"):
         size = (a, a, a) if shape.kind == "sphere" else (a, b, c)
-        spheres.append(SpherePrimitive(pose=pose, size=Vector3(
+        spheres.append(fm.SpherePrimitive(pose=pose, size=fm.Vector3(
             x=2 * size[0], y=2 * size[1], z=2 * size[2]), color=color))
     else:                               # cylinder, capsule: radius a, half-length b, along z
-        cylinders.append(CylinderPrimitive(pose=pose, size=Vector3(x=2 * a, y=2 * a, z=2 * b),
-                                           bottom_scale=1.0, top_scale=1.0, color=color))
+        cylinders.append(fm.CylinderPrimitive(
+            pose=pose, size=fm.Vector3(x=2 * a, y=2 * a, z=2 * b), bottom_scale=1.0,
+            top_scale=1.0, color=color))
         if shape.kind == "capsule":
             w, x, y, z = shape.quat      # the capsule's z axis in its body's frame
             axis = (2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y))
             for sign in (-1.0, 1.0):
                 end = [p + sign * b * u for p, u in zip(shape.pos, axis)]
-                spheres.append(SpherePrimitive(pose=_pose(end, shape.quat),
-                                               size=Vector3(x=2 * a, y=2 * a, z=2 * a),
-                                               color=color))
-    return SceneEntity(timestamp=stamp, frame_id=shape.frame, id=shape.id, frame_locked=True,
-                       cubes=cubes, spheres=spheres, cylinders=cylinders)
+                spheres.append(fm.SpherePrimitive(pose=_pose(end, shape.quat), color=color,
+                                                  size=fm.Vector3(x=2 * a, y=2 * a, z=2 * a)))
+    return fm.SceneEntity(timestamp=stamp, frame_id=shape.frame, id=shape.id,
+                          frame_locked=True, cubes=cubes, spheres=spheres, cylinders=cylinders)
 
 
 class SceneChannels:
@@ -125,56 +136,55 @@ class SceneChannels:
 
     def start(self, writer, control_period: float) -> None:
         """Register the schemas and channels; write the rig's geometry at t = 0."""
-        from foxglove.messages import FrameTransforms, SceneUpdate
+        fm = _fm()
         self.every = display_every(self.rate_hz, control_period)
         rate = f"{1.0 / (self.every * control_period):.12g}"
         self._writer = writer
-        for topic, cls in ((TF_TOPIC, FrameTransforms), (RIG_TOPIC, SceneUpdate),
-                           (STATE_TOPIC, SceneUpdate)):
+        for topic, cls in ((TF_TOPIC, fm.FrameTransforms), (RIG_TOPIC, fm.SceneUpdate),
+                           (STATE_TOPIC, fm.SceneUpdate)):
             schema = cls.get_schema()
             sid = writer.register_schema(schema.name, schema.encoding, schema.data)
             meta = {"rate_hz": rate} if topic != RIG_TOPIC else {"rate_hz": "once, at t = 0"}
             self._channels[topic] = writer.register_channel(topic, "protobuf", sid, meta)
         stamp = _stamp(0)
-        update = SceneUpdate(entities=[_shape_entity(s, stamp)
+        update = fm.SceneUpdate(entities=[_shape_entity(s, stamp)
                                        for s in (*self.source.geoms, *self.source.pivots)])
         writer.add_message(self._channels[RIG_TOPIC], 0, update.encode(), 0)
 
     def frame(self, t: float, pedal_angle: float, piston_position: float, p1: float,
               p2: float, pad_force: float) -> None:
         """The /tf and /scene/state messages of one display sample (SI inputs)."""
-        from foxglove.messages import (ArrowPrimitive, CylinderPrimitive, FrameTransform,
-                                       FrameTransforms, SceneEntity, SceneUpdate, Vector3)
+        fm = _fm()
         ns = int(round(t * 1e9))
         stamp = _stamp(ns)
         src = self.source
         poses = src.poses(pedal_angle, piston_position)
-        tf = FrameTransforms(transforms=[FrameTransform(
+        tf = fm.FrameTransforms(transforms=[fm.FrameTransform(
             timestamp=stamp, parent_frame_id=parent, child_frame_id=child,
-            translation=Vector3(x=tr[0], y=tr[1], z=tr[2]), rotation=_quat(q))
+            translation=fm.Vector3(x=tr[0], y=tr[1], z=tr[2]), rotation=_quat(q))
             for parent, child, tr, q in poses])
         piston = next(tr for _, child, tr, _ in poses if child == "piston")
         lo, hi = src.pressure_range
         chambers = []
         for k, ((along, length), p) in enumerate(zip(src.chambers(piston), (p1, p2)), start=1):
             pos, quat = src.chamber_pose(along)
-            chambers.append(SceneEntity(
+            chambers.append(fm.SceneEntity(
                 timestamp=stamp, frame_id="cylinder", id=f"chamber_{k}", frame_locked=True,
-                cylinders=[CylinderPrimitive(
-                    pose=_pose(pos, quat), size=Vector3(x=src.bore, y=src.bore, z=length),
+                cylinders=[fm.CylinderPrimitive(
+                    pose=_pose(pos, quat), size=fm.Vector3(x=src.bore, y=src.bore, z=length),
                     bottom_scale=1.0, top_scale=1.0, color=_color(pressure_color(p, lo, hi)))]))
         frame_id, site, x_axis, along_x, against_x = src.force_site
         force = pad_force if math.isfinite(pad_force) else 0.0
         length = abs(force) * ARROW_M_PER_N
         sign = 1.0 if force >= 0 else -1.0
         tail = [s - sign * length * u for s, u in zip(site, x_axis)]    # the tip at the pad
-        arrow = ArrowPrimitive(pose=_pose(tail, along_x if force >= 0 else against_x),
-                               shaft_length=length * (1 - ARROW_HEAD_FRACTION),
-                               head_length=length * ARROW_HEAD_FRACTION,
-                               shaft_diameter=ARROW_SHAFT_DIAMETER,
-                               head_diameter=ARROW_HEAD_DIAMETER,
-                               color=_color((1.0, 0.55, 0.0, 1.0)))
-        state = SceneUpdate(entities=[*chambers, SceneEntity(
+        arrow = fm.ArrowPrimitive(pose=_pose(tail, along_x if force >= 0 else against_x),
+                                  shaft_length=length * (1 - ARROW_HEAD_FRACTION),
+                                  head_length=length * ARROW_HEAD_FRACTION,
+                                  shaft_diameter=ARROW_SHAFT_DIAMETER,
+                                  head_diameter=ARROW_HEAD_DIAMETER,
+                                  color=_color((1.0, 0.55, 0.0, 1.0)))
+        state = fm.SceneUpdate(entities=[*chambers, fm.SceneEntity(
             timestamp=stamp, frame_id=frame_id, id="pad_force", frame_locked=True,
             arrows=[arrow])])
         add = self._writer.add_message

@@ -105,43 +105,62 @@ class RigScene:
         mujoco.mju_quat2Mat(rot, rod.quat)
         self._rod = (rod.pos.astype(float).copy(), rot.reshape(3, 3)[:, 2].copy(),
                      float(rod.size[1]))
+        self._barrel_centre = tuple(map(float, self._barrel[0]))
+        self._barrel_quat = tuple(map(float, barrel.quat))
+        self._axis_list = tuple(map(float, self._axis))
+        # Along the barrel's axis from its centre: the rod's centre at axis·t + offset,
+        # its ends ± reach from there (t: the piston body in the cylinder frame).
+        self._rod_offset = float(self._axis @ (self._rod[0] - self._barrel[0]))
+        self._rod_reach = abs(float(self._axis @ self._rod[1])) * self._rod[2]
+        self._ids = list(range(1, model.nbody))
+        self._parent_ids = [int(p) for p in model.body_parentid[1:]]
+        d = self.data
+        self._xpos, self._xquat, self._xmat = d.xpos, d.xquat, d.xmat
+        self._site_xpos, self._qpos = d.site_xpos, d.qpos
         #: Chamber diameter (the bore, m) and the pressure range of the colour scale (Pa).
         self.bore = float(testbed.cylinder.bore)
         self.pressure_range = (float(testbed.fluid.p_tank), float(testbed.fluid.p_supply))
 
     @classmethod
-    def from_testbed(cls, testbed: Testbed) -> "RigScene":
+    def from_testbed(cls, testbed: Testbed) -> RigScene:
         from bbw_mj.rig.spec import build_model
         return cls(build_model(testbed), testbed)
 
     def _swing_angle(self) -> float:
         """The cylinder pivot angle that points the barrel's x axis at the rod eye (rad),
         from the current kinematics with the pivot at 0."""
-        d = self.data
         c = self._cylinder
-        x0 = d.xmat[c].reshape(3, 3)[:, 0]
-        axis = d.xmat[c].reshape(3, 3) @ self._swing_axis
-        to_eye = d.site_xpos[self._eye] - d.xpos[c]
-        return math.atan2(float(axis @ np.cross(x0, to_eye)), float(x0 @ to_eye))
+        rot = self._xmat[c].reshape(3, 3)
+        x0, axis = rot[:, 0].tolist(), (rot @ self._swing_axis).tolist()
+        e = (self._site_xpos[self._eye] - self._xpos[c]).tolist()
+        cross = (x0[1] * e[2] - x0[2] * e[1], x0[2] * e[0] - x0[0] * e[2],
+                 x0[0] * e[1] - x0[1] * e[0])
+        return math.atan2(sum(a * b for a, b in zip(axis, cross)),
+                          sum(a * b for a, b in zip(x0, e)))
 
     def poses(self, pedal_angle: float, piston_position: float) -> list[tuple]:
         """(parent, child, translation m, quaternion w x y z) of every body in its parent's
         frame at pedal angle φ (rad) and piston position s_k (m)."""
-        d = self.data
-        d.qpos[:] = 0.0
-        d.qpos[self._q_pedal] = pedal_angle
-        d.qpos[self._q_piston] = piston_position
-        mujoco.mj_kinematics(self.model, d)
-        d.qpos[self._q_swing] = self._swing_angle()
-        mujoco.mj_kinematics(self.model, d)
-        out, inv, q = [], np.zeros(4), np.zeros(4)
-        for i, (child, parent) in enumerate(zip(self.bodies, self.parents), start=1):
-            p = int(self.model.body_parentid[i])
-            rel = d.xpos[i] - d.xpos[p]
-            t = d.xmat[p].reshape(3, 3).T @ rel
-            mujoco.mju_negQuat(inv, d.xquat[p])
-            mujoco.mju_mulQuat(q, inv, d.xquat[i])
-            out.append((parent, child, tuple(map(float, t)), tuple(map(float, q))))
+        m, d, qpos = self.model, self.data, self._qpos
+        qpos[:] = 0.0
+        qpos[self._q_pedal] = pedal_angle
+        qpos[self._q_piston] = piston_position
+        mujoco.mj_kinematics(m, d)
+        qpos[self._q_swing] = self._swing_angle()
+        mujoco.mj_kinematics(m, d)
+        xpos, xquat, xmat = self._xpos.tolist(), self._xquat.tolist(), self._xmat.tolist()
+        out = []
+        for i, p, parent, child in zip(self._ids, self._parent_ids, self.parents, self.bodies):
+            r, dx = xmat[p], [a - b for a, b in zip(xpos[i], xpos[p])]
+            t = (r[0] * dx[0] + r[3] * dx[1] + r[6] * dx[2],         # R_pᵀ Δx
+                 r[1] * dx[0] + r[4] * dx[1] + r[7] * dx[2],
+                 r[2] * dx[0] + r[5] * dx[1] + r[8] * dx[2])
+            aw, ax, ay, az = xquat[p]
+            ax, ay, az = -ax, -ay, -az                               # q_p⁻¹ (unit quaternions)
+            bw, bx, by, bz = xquat[i]
+            q = (aw * bw - ax * bx - ay * by - az * bz, aw * bx + ax * bw + ay * bz - az * by,
+                 aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw)
+            out.append((parent, child, t, q))
         return out
 
     def chambers(self, piston_translation: tuple) -> list[tuple[float, float]]:
@@ -150,11 +169,9 @@ class RigScene:
         side, from the head to the barrel's open end), for the piston body at
         ``piston_translation`` (m, in the cylinder frame, as :meth:`poses` gives it;
         the rod is parallel to the barrel)."""
-        centre, half = self._barrel
-        rod_pos, rod_axis, rod_half = self._rod
-        ends = [float(self._axis @ (np.asarray(piston_translation) + rod_pos
-                                    + sign * rod_half * rod_axis - centre))
-                for sign in (-1.0, 1.0)]
+        half = self._barrel[1]
+        at = sum(a * x for a, x in zip(self._axis_list, piston_translation)) + self._rod_offset
+        ends = (at - self._rod_reach, at + self._rod_reach)
         head, outer = sorted(ends, key=abs)          # the rod leaves the barrel at ``outer``
         side = 1.0 if outer >= 0 else -1.0           # v = side·u: the open end at v = +half
         v = min(max(side * head, -half), half)
@@ -163,6 +180,5 @@ class RigScene:
     def chamber_pose(self, along: float) -> tuple[tuple, tuple]:
         """(position m, quaternion) in the cylinder frame of a point ``along`` m from the
         barrel's centre on its axis, oriented as the barrel geom."""
-        centre, _ = self._barrel
-        return (tuple(map(float, centre + along * self._axis)),
-                tuple(map(float, self.model.geom("barrel").quat)))
+        return (tuple(c + along * a for c, a in zip(self._barrel_centre, self._axis_list)),
+                self._barrel_quat)
