@@ -4,8 +4,8 @@ Run: ``python benchmarks/bench_scene.py [--duration S] [--rate HZ] [--repeat 3]`
 the default ``bbw-mj run`` case (fast-apply, feedback linearization, 10 kHz; the
 scenario's duration unless ``--duration``) through :func:`bbw_mj.runs.execute.execute`
 without plots, with the 3D channels at ``--rate`` and without them (``scene_rate=0``),
-interleaved in one process, best of ``--repeat``; prints both wall times, their ratio,
-both log sizes, and the cost of one display sample and of the setup (model build,
+interleaved in one process, best of ``--repeat``; prints both wall and CPU times (this
+process), their ratios, both log sizes, and the cost of one display sample and of the setup (model build,
 geometry message) measured on their own.
 """
 
@@ -29,9 +29,10 @@ from bbw_mj.runs.spec import RunSpec
 
 
 def timed_run(spec, folder, rate):
-    t0 = time.perf_counter()
+    """(wall s, CPU s of this process, log bytes) of one run."""
+    t0, c0 = time.perf_counter(), time.process_time()
     out = execute(spec, folder, plots=False, scene_rate=rate, overwrite=True)
-    return time.perf_counter() - t0, out.log.stat().st_size
+    return time.perf_counter() - t0, time.process_time() - c0, out.log.stat().st_size
 
 
 def parts(tb, n=2000):
@@ -65,7 +66,9 @@ def main():
         for _ in range(args.repeat):            # interleaved; the least disturbed counts
             offs.append(timed_run(spec, Path(tmp) / "off", 0.0))
             ons.append(timed_run(spec, Path(tmp) / "on", args.rate))
-    (off, size_off), (on, size_on) = min(offs), min(ons)
+    off, on = min(w for w, _, _ in offs), min(w for w, _, _ in ons)
+    cpu_off, cpu_on = min(c for _, c, _ in offs), min(c for _, c, _ in ons)
+    size_off, size_on = offs[0][2], ons[0][2]
     setup, per_frame = parts(tb)
     frames = int(duration * args.rate) + 1
     print(f"fast-apply, {duration:g} s simulated, 10 kHz control, execute() without plots, "
@@ -73,6 +76,8 @@ def main():
     print(f"  run without 3D channels   {off:8.3f} s wall   log {size_off / 1e6:7.3f} MB")
     print(f"  run with 3D at {args.rate:g} Hz    {on:8.3f} s wall   log {size_on / 1e6:7.3f} MB")
     print(f"  time ratio                {on / off:8.4f}   (target <= 1.05)")
+    print(f"  CPU time without / with   {cpu_off:8.3f} / {cpu_on:.3f} s   ratio "
+          f"{cpu_on / cpu_off:.4f}")
     print(f"  size ratio                {size_on / size_off:8.4f}   "
           f"(+{(size_on - size_off) / 1e3:.1f} kB, {(size_on - size_off) / frames:.0f} B "
           "per display sample)")

@@ -236,12 +236,10 @@ class McapSink:
                                 *[_json_number(float(v)) for v in terms.values()])).encode()
         add(cid, ns, data, ns)
         self._last_time = t
-        if self.scene is not None and index % self.scene.every == 0:
-            self._scene_frame(values)
-
-    def _scene_frame(self, values) -> None:
-        from bbw_mj.logs.scene3d import INPUTS
-        self.scene.frame(*[float(values[k]) for k in INPUTS])
+        if self.scene is not None:
+            self.scene.offer(index, values)
+            if (index + 1) % self.scene.flush_every == 0:
+                self.scene.flush()
 
     def samples(self, start: int, rows: np.ndarray, terms: np.ndarray, terms_of) -> None:
         """A chunk of samples at once: ``rows`` (one per sample, columns in the order of
@@ -266,13 +264,16 @@ class McapSink:
         if self.scene is None:
             self._bulk(names, cid, rows, terms)
             return
-        every = self.scene.every
+        scene, flush = self.scene, self.scene.flush_every
+        ends = [*range(flush - 1 - start % flush, len(rows) - 1, flush), len(rows) - 1]
         a = 0
-        for i in range((-start) % every, len(rows), every):     # display samples: rows, then 3D
+        for i in ends:                 # up to each flush point: the rows, then the 3D messages
             self._bulk(names, cid, rows[a:i + 1], terms[a:i + 1])
-            self._scene_frame(dict(zip(names, rows[i].tolist())))
+            for k in range((-(start + a)) % scene.every + a, i + 1, scene.every):
+                scene.offer(start + k, dict(zip(names, rows[k].tolist())))
+            if (start + i + 1) % flush == 0:
+                scene.flush()
             a = i + 1
-        self._bulk(names, cid, rows[a:], terms[a:])
 
     def _bulk(self, names, cid, rows, terms) -> None:
         """The /sample and /controller messages of ``rows`` (CDR terms) in one block."""
@@ -300,6 +301,8 @@ class McapSink:
         if self._writer is None:
             return
         try:
+            if self.scene is not None:
+                self.scene.flush()
             self._event(self._last_time, status, message or status)
             self._writer.finish()
         finally:

@@ -16,7 +16,11 @@ protobuf encoded, schema = the FileDescriptorSet the package gives
 
 Display samples are every ``round(1 / (rate · control period))``-th control sample
 from sample 0, so the rate is the requested one rounded to a whole divisor of the
-control rate (the channel metadata ``rate_hz`` says which).  The geometry and poses
+control rate (the channel metadata ``rate_hz`` says which).  Their messages are
+written in blocks, after the last sample of every ``FLUSH_TIME`` of simulated time
+and at the end of the run (whichever loop wrote the samples: one file, byte for
+byte), so a chunk's 3D messages follow its samples rather than interleave with
+them: readers order by the chunks' message indexes (log time), as MCAP allows.  The geometry and poses
 come from a source such as :class:`bbw_mj.rig.scene.RigScene` (plain numbers).
 """
 
@@ -31,10 +35,14 @@ TOPICS = (TF_TOPIC, RIG_TOPIC, STATE_TOPIC)
 #: The logged channels a display sample reads (bbw_mj.loop.channels names, SI).
 INPUTS = ("time", "pedal_angle", "piston_position", "p1", "p2", "pad_force")
 DEFAULT_RATE = 100.0        # Hz of simulated time
+#: Simulated time between writes of the buffered 3D messages, s (one bulk write of the
+#: samples in between instead of one per display sample).
+FLUSH_TIME = 0.05
 #: Arrow length per newton of pad force, m/N (1 kN → 0.1 m), a quarter of it the head.
 ARROW_M_PER_N = 1e-4
 ARROW_HEAD_FRACTION = 0.25
 ARROW_SHAFT_DIAMETER, ARROW_HEAD_DIAMETER = 0.004, 0.010       # m
+ARROW_COLOR = (1.0, 0.55, 0.0, 1.0)
 CHAMBER_ALPHA = 0.85
 
 
@@ -131,13 +139,16 @@ class SceneChannels:
 
     def __init__(self, source, rate_hz: float = DEFAULT_RATE):
         self.source, self.rate_hz = source, rate_hz
-        self.every = 1
+        self.every = self.flush_every = 1
         self._channels: dict[str, int] = {}
+        self._pending: list[tuple] = []
 
     def start(self, writer, control_period: float) -> None:
         """Register the schemas and channels; write the rig's geometry at t = 0."""
         fm = _fm()
         self.every = display_every(self.rate_hz, control_period)
+        #: Control samples between writes of the buffered display samples.
+        self.flush_every = max(1, int(round(FLUSH_TIME / control_period)))
         rate = f"{1.0 / (self.every * control_period):.12g}"
         self._writer = writer
         for topic, cls in ((TF_TOPIC, fm.FrameTransforms), (RIG_TOPIC, fm.SceneUpdate),
@@ -151,42 +162,53 @@ class SceneChannels:
                                        for s in (*self.source.geoms, *self.source.pivots)])
         writer.add_message(self._channels[RIG_TOPIC], 0, update.encode(), 0)
 
+    def offer(self, index: int, values: dict) -> None:
+        """Keep control sample ``index`` (its channels by name) if it is a display sample."""
+        if index % self.every == 0:
+            self._pending.append(tuple(float(values[k]) for k in INPUTS))
+
+    def flush(self) -> None:
+        """Write the /tf and /scene/state messages of the display samples kept so far."""
+        for inputs in self._pending:
+            self.frame(*inputs)
+        self._pending.clear()
+
     def frame(self, t: float, pedal_angle: float, piston_position: float, p1: float,
               p2: float, pad_force: float) -> None:
         """The /tf and /scene/state messages of one display sample (SI inputs)."""
         fm = _fm()
         ns = int(round(t * 1e9))
-        stamp = _stamp(ns)
-        src = self.source
+        stamp = fm.Timestamp(sec=ns // 1_000_000_000, nsec=ns % 1_000_000_000)
+        src, Vector3 = self.source, fm.Vector3
         poses = src.poses(pedal_angle, piston_position)
         tf = fm.FrameTransforms(transforms=[fm.FrameTransform(
             timestamp=stamp, parent_frame_id=parent, child_frame_id=child,
-            translation=fm.Vector3(x=tr[0], y=tr[1], z=tr[2]), rotation=_quat(q))
+            translation=Vector3(x=tr[0], y=tr[1], z=tr[2]),
+            rotation=fm.Quaternion(x=q[1], y=q[2], z=q[3], w=q[0]))
             for parent, child, tr, q in poses])
         piston = next(tr for _, child, tr, _ in poses if child == "piston")
         lo, hi = src.pressure_range
-        chambers = []
+        entities = []
         for k, ((along, length), p) in enumerate(zip(src.chambers(piston), (p1, p2)), start=1):
             pos, quat = src.chamber_pose(along)
-            chambers.append(fm.SceneEntity(
+            entities.append(fm.SceneEntity(
                 timestamp=stamp, frame_id="cylinder", id=f"chamber_{k}", frame_locked=True,
                 cylinders=[fm.CylinderPrimitive(
-                    pose=_pose(pos, quat), size=fm.Vector3(x=src.bore, y=src.bore, z=length),
+                    pose=_pose(pos, quat), size=Vector3(x=src.bore, y=src.bore, z=length),
                     bottom_scale=1.0, top_scale=1.0, color=_color(pressure_color(p, lo, hi)))]))
         frame_id, site, x_axis, along_x, against_x = src.force_site
         force = pad_force if math.isfinite(pad_force) else 0.0
         length = abs(force) * ARROW_M_PER_N
         sign = 1.0 if force >= 0 else -1.0
         tail = [s - sign * length * u for s, u in zip(site, x_axis)]    # the tip at the pad
-        arrow = fm.ArrowPrimitive(pose=_pose(tail, along_x if force >= 0 else against_x),
-                                  shaft_length=length * (1 - ARROW_HEAD_FRACTION),
-                                  head_length=length * ARROW_HEAD_FRACTION,
-                                  shaft_diameter=ARROW_SHAFT_DIAMETER,
-                                  head_diameter=ARROW_HEAD_DIAMETER,
-                                  color=_color((1.0, 0.55, 0.0, 1.0)))
-        state = fm.SceneUpdate(entities=[*chambers, fm.SceneEntity(
+        entities.append(fm.SceneEntity(
             timestamp=stamp, frame_id=frame_id, id="pad_force", frame_locked=True,
-            arrows=[arrow])])
+            arrows=[fm.ArrowPrimitive(pose=_pose(tail, along_x if force >= 0 else against_x),
+                                      shaft_length=length * (1 - ARROW_HEAD_FRACTION),
+                                      head_length=length * ARROW_HEAD_FRACTION,
+                                      shaft_diameter=ARROW_SHAFT_DIAMETER,
+                                      head_diameter=ARROW_HEAD_DIAMETER,
+                                      color=_color(ARROW_COLOR))]))
         add = self._writer.add_message
         add(self._channels[TF_TOPIC], ns, tf.encode(), ns)
-        add(self._channels[STATE_TOPIC], ns, state.encode(), ns)
+        add(self._channels[STATE_TOPIC], ns, fm.SceneUpdate(entities=entities).encode(), ns)

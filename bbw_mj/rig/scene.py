@@ -85,7 +85,7 @@ class RigScene:
         self._q_pedal, self._q_swing = adr("pedal_hinge"), adr("cylinder_pivot")
         self._q_piston = adr("piston_slide")
         self._cylinder = model.body("cylinder").id
-        self._swing_axis = model.jnt_axis[model.joint("cylinder_pivot").id].astype(float)
+        self._swing_axis_list = tuple(map(float, model.jnt_axis[model.joint("cylinder_pivot").id]))
         self._eye = model.site("rod_eye").id
         site = model.site("pedal_pad")
         site_quat, flipped, x = site.quat.astype(float), np.zeros(4), np.zeros(3)
@@ -114,6 +114,9 @@ class RigScene:
         self._rod_reach = abs(float(self._axis @ self._rod[1])) * self._rod[2]
         self._ids = list(range(1, model.nbody))
         self._parent_ids = [int(p) for p in model.body_parentid[1:]]
+        self._fixed = {i: (tuple(map(float, model.body_pos[i])),
+                           tuple(map(float, model.body_quat[i])))
+                       for i in self._ids if model.body_jntnum[i] == 0}
         d = self.data
         self._xpos, self._xquat, self._xmat = d.xpos, d.xquat, d.xmat
         self._site_xpos, self._qpos = d.site_xpos, d.qpos
@@ -130,9 +133,11 @@ class RigScene:
         """The cylinder pivot angle that points the barrel's x axis at the rod eye (rad),
         from the current kinematics with the pivot at 0."""
         c = self._cylinder
-        rot = self._xmat[c].reshape(3, 3)
-        x0, axis = rot[:, 0].tolist(), (rot @ self._swing_axis).tolist()
-        e = (self._site_xpos[self._eye] - self._xpos[c]).tolist()
+        r, (u, v, w) = self._xmat[c].tolist(), self._swing_axis_list
+        x0 = (r[0], r[3], r[6])                                  # the barrel's x axis
+        axis = (r[0] * u + r[1] * v + r[2] * w, r[3] * u + r[4] * v + r[5] * w,
+                r[6] * u + r[7] * v + r[8] * w)
+        e = [a - b for a, b in zip(self._site_xpos[self._eye].tolist(), self._xpos[c].tolist())]
         cross = (x0[1] * e[2] - x0[2] * e[1], x0[2] * e[0] - x0[0] * e[2],
                  x0[0] * e[1] - x0[1] * e[0])
         return math.atan2(sum(a * b for a, b in zip(axis, cross)),
@@ -151,6 +156,9 @@ class RigScene:
         xpos, xquat, xmat = self._xpos.tolist(), self._xquat.tolist(), self._xmat.tolist()
         out = []
         for i, p, parent, child in zip(self._ids, self._parent_ids, self.parents, self.bodies):
+            if i in self._fixed:                 # no joint: the model's pose in the parent
+                out.append((parent, child, *self._fixed[i]))
+                continue
             r, dx = xmat[p], [a - b for a, b in zip(xpos[i], xpos[p])]
             t = (r[0] * dx[0] + r[3] * dx[1] + r[6] * dx[2],         # R_pᵀ Δx
                  r[1] * dx[0] + r[4] * dx[1] + r[7] * dx[2],
