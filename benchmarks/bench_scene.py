@@ -27,12 +27,53 @@ from bbw_mj.rig.scene import RigScene
 from bbw_mj.runs.execute import execute
 from bbw_mj.runs.spec import RunSpec
 
+#: Seconds of one run spent building and starting the 3D channels, writing their buffered
+#: display samples (flush, mostly called from McapSink.samples) and in McapSink.samples.
+SPENT = {"scene": 0.0, "flush": 0.0, "samples": 0.0}
+
+
+def _timed(cls, name, key):
+    """Wrap the method ``cls.name`` to add its wall time to SPENT[key]."""
+    inner = getattr(cls, name)
+
+    def wrapper(*args, **kwargs):
+        t0 = time.perf_counter()
+        try:
+            return inner(*args, **kwargs)
+        finally:
+            SPENT[key] += time.perf_counter() - t0
+    setattr(cls, name, wrapper)
+
+
+class _TimedRigScene(RigScene):
+    """RigScene whose build (the compiled model, geometry) counts as 3D code."""
+
+    @classmethod
+    def from_testbed(cls, testbed):
+        t0 = time.perf_counter()
+        try:
+            return RigScene.from_testbed(testbed)
+        finally:
+            SPENT["scene"] += time.perf_counter() - t0
+
+
+def _instrument():
+    import bbw_mj.rig.scene
+    from bbw_mj.logs.mcap import McapSink
+    bbw_mj.rig.scene.RigScene = _TimedRigScene     # execute() imports it at each run
+    _timed(SceneChannels, "start", "scene")
+    _timed(SceneChannels, "flush", "flush")
+    _timed(McapSink, "samples", "samples")
+
 
 def timed_run(spec, folder, rate):
-    """(wall s, CPU s of this process, log bytes) of one run."""
+    """(wall s, CPU s of this process, log bytes, s building and starting the 3D channels,
+    s in their flushes, s in McapSink.samples)."""
+    SPENT.update(scene=0.0, flush=0.0, samples=0.0)
     t0, c0 = time.perf_counter(), time.process_time()
     out = execute(spec, folder, plots=False, scene_rate=rate, overwrite=True)
-    return time.perf_counter() - t0, time.process_time() - c0, out.log.stat().st_size
+    return (time.perf_counter() - t0, time.process_time() - c0, out.log.stat().st_size,
+            SPENT["scene"], SPENT["flush"], SPENT["samples"])
 
 
 def parts(tb, n=2000):
@@ -56,6 +97,8 @@ def main():
     ap.add_argument("--repeat", type=int, default=3)
     args = ap.parse_args()
     tb = load_testbed()
+    setup, per_frame = parts(tb)
+    _instrument()
     spec = RunSpec.for_setting(tb, load_feel_profile("conventional"), BUILTIN["fast-apply"],
                                duration=args.duration)
     duration = args.duration if args.duration is not None else spec.scenario.duration
@@ -66,25 +109,30 @@ def main():
         for _ in range(args.repeat):            # interleaved; the least disturbed counts
             offs.append(timed_run(spec, Path(tmp) / "off", 0.0))
             ons.append(timed_run(spec, Path(tmp) / "on", args.rate))
-    off, on = min(w for w, _, _ in offs), min(w for w, _, _ in ons)
-    cpu_off, cpu_on = min(c for _, c, _ in offs), min(c for _, c, _ in ons)
+    off, on = min(r[0] for r in offs), min(r[0] for r in ons)
+    cpu_off, cpu_on = min(r[1] for r in offs), min(r[1] for r in ons)
     size_off, size_on = offs[0][2], ons[0][2]
-    setup, per_frame = parts(tb)
     frames = int(duration * args.rate) + 1
     print(f"fast-apply, {duration:g} s simulated, 10 kHz control, execute() without plots, "
           f"best of {args.repeat}")
-    print(f"  run without 3D channels   {off:8.3f} s wall   log {size_off / 1e6:7.3f} MB")
-    print(f"  run with 3D at {args.rate:g} Hz    {on:8.3f} s wall   log {size_on / 1e6:7.3f} MB")
-    print(f"  time ratio                {on / off:8.4f}   (target <= 1.05)")
-    print(f"  CPU time without / with   {cpu_off:8.3f} / {cpu_on:.3f} s   ratio "
-          f"{cpu_on / cpu_off:.4f}")
-    print(f"  size ratio                {size_on / size_off:8.4f}   "
-          f"(+{(size_on - size_off) / 1e3:.1f} kB, {(size_on - size_off) / frames:.0f} B "
-          "per display sample)")
+    print(f"  run without 3D channels   {off:8.3f} s wall  {cpu_off:8.3f} s CPU   "
+          f"log {size_off / 1e6:7.3f} MB")
+    print(f"  run with 3D at {args.rate:g} Hz    {on:8.3f} s wall  {cpu_on:8.3f} s CPU   "
+          f"log {size_on / 1e6:7.3f} MB")
+    print(f"  ratios with / without     {on / off:8.4f} wall {cpu_on / cpu_off:8.4f} CPU  "
+          f"{size_on / size_off:8.4f} size  (+{(size_on - size_off) / 1e3:.1f} kB, "
+          f"{(size_on - size_off) / frames:.0f} B per display sample)")
+    # build + start + display samples + what McapSink.samples spends beyond its least time
+    # without them (the extra bulk writes); a flush at the end counts twice (conservative)
+    samples_off = min(o[5] for o in offs)
+    shares = sorted((r[3] + r[4] + max(0.0, r[5] - r[4] - samples_off)) / r[0] for r in ons)
+    print(f"  in the runs with 3D: scene build + start + display samples + extra time of "
+          f"McapSink.samples = {shares[0] * 100:.2f} % of the run's wall time (best; median "
+          f"{shares[len(shares) // 2] * 100:.2f} %, worst {shares[-1] * 100:.2f} %)  "
+          "(target <= 5 %)")
     print(f"  measured alone: setup {setup * 1e3:.1f} ms, one display sample "
           f"{per_frame * 1e6:.1f} us; x {frames} samples + setup = "
-          f"{(setup + frames * per_frame) * 1e3:.1f} ms = "
-          f"{(setup + frames * per_frame) / off * 100:.2f} % of the run")
+          f"{(setup + frames * per_frame) * 1e3:.1f} ms")
 
 
 if __name__ == "__main__":

@@ -293,3 +293,24 @@ def test_the_layout_has_a_3d_panel_of_the_logged_topics(run):
     _, _, decoded, _, _, _ = run
     frames = {t.parent_frame_id for _, m in decoded["/tf"] for t in m.transforms}
     assert cfg["followTf"] in frames and cfg["layers"]["grid"]["frameId"] in frames
+
+
+def test_without_foxglove_a_run_is_refused_in_one_line(tmp_path):
+    """foxglove-sdk missing: `bbw-mj run` names the package and --scene-rate 0, touches
+    nothing; with --scene-rate 0 the run goes on without it."""
+    blocker = tmp_path / "site"
+    (blocker / "foxglove").mkdir(parents=True)
+    (blocker / "foxglove" / "__init__.py").write_text("raise ImportError('blocked')\n")
+    import os
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(
+        [str(blocker), os.environ.get("PYTHONPATH", "")])}
+    args = [sys.executable, "-m", "bbw_mj.cli", "run", "--duration", "0.01", "--quiet",
+            "--no-plots"]
+    p = subprocess.run([*args, "--out", str(tmp_path / "a")], capture_output=True,
+                       text=True, env=env, check=False)
+    assert p.returncode == 2 and "foxglove-sdk" in p.stderr and "--scene-rate 0" in p.stderr
+    assert "Traceback" not in p.stderr and not (tmp_path / "a").exists()
+    p = subprocess.run([*args, "--out", str(tmp_path / "b"), "--scene-rate", "0"],
+                       capture_output=True, text=True, env=env, check=False)
+    assert p.returncode == 0, p.stderr
+    assert not {t for t, _, _ in _channel_set(tmp_path / "b" / "run.mcap")} & set(TOPICS)

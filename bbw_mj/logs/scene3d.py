@@ -49,17 +49,30 @@ CHAMBER_ALPHA = 0.85
 _FM = None
 
 
+class SceneRateError(BbwError, ValueError):
+    """A display rate the 3D channels cannot have, or no foxglove-sdk to write them."""
+
+
 def _fm():
     """``foxglove.messages``, imported on first use (15 ms; most commands write no log)."""
     global _FM
     if _FM is None:
-        import foxglove.messages
+        try:
+            import foxglove.messages
+        except ImportError as err:
+            raise SceneRateError(f"the 3D channels need the foxglove-sdk package ({err}): "
+                                 "pip install 'foxglove-sdk>=0.30,<0.31', or --scene-rate 0"
+                                 ) from None
         _FM = foxglove.messages
     return _FM
 
 
-class SceneRateError(BbwError, ValueError):
-    """A display rate the 3D channels cannot have."""
+def check_rate(rate_hz: float, control_period: float) -> None:
+    """Refuse (SceneRateError) a rate :func:`display_every` refuses, or any rate > 0
+    without foxglove-sdk; 0 (no 3D channels) passes."""
+    if rate_hz != 0:
+        display_every(rate_hz, control_period)
+        _fm()
 
 
 def display_every(rate_hz: float, control_period: float) -> int:

@@ -108,10 +108,9 @@ def execute(spec: RunSpec, out: str | Path, *, progress=None, plots: bool = True
     ``scene_rate`` (Hz of simulated time; 0 = none): the rate of the log's 3D
     channels for Foxglove (:mod:`bbw_mj.logs.scene3d`), checked before the folder too.
     """
-    from bbw_mj.logs.scene3d import display_every
+    from bbw_mj.logs.scene3d import check_rate
     from bbw_mj.runs.validity import check_run
-    if scene_rate != 0:
-        display_every(scene_rate, spec.control_period)
+    check_rate(scene_rate, spec.control_period)
     if problems is None:
         problems = check_run(spec)
     command = " ".join(argv) if argv else "bbw_mj.execute"
