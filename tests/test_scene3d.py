@@ -314,3 +314,12 @@ def test_without_foxglove_a_run_is_refused_in_one_line(tmp_path):
                        capture_output=True, text=True, env=env, check=False)
     assert p.returncode == 0, p.stderr
     assert not {t for t, _, _ in _channel_set(tmp_path / "b" / "run.mcap")} & set(TOPICS)
+
+
+def test_a_geom_it_cannot_draw_is_named(reference_testbed):
+    from bbw_mj.errors import BbwError
+    from bbw_mj.rig.spec import build_spec
+    spec = build_spec(reference_testbed)
+    spec.worldbody.add_geom(name="floor", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[1, 1, 0.1])
+    with pytest.raises(BbwError, match="geom 'floor' is a mjGEOM_PLANE"):
+        RigScene(spec.compile(), reference_testbed)

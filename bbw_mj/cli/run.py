@@ -12,6 +12,7 @@ from bbw_mj.cli.common import (
     print_rows,
     show_progress,
 )
+from bbw_mj.logs.scene3d import DEFAULT_RATE
 from bbw_mj.progress import ProgressBar
 
 
@@ -51,7 +52,7 @@ def register(sub) -> None:
     p.add_argument("--from", dest="from_log", default=None, metavar="LOG",
                    help="rerun the case recorded in LOG (bit for bit)")
     p.add_argument("--no-plots", action="store_true", help="skip the review plots")
-    p.add_argument("--scene-rate", type=float, default=100.0, metavar="HZ",
+    p.add_argument("--scene-rate", type=float, default=DEFAULT_RATE, metavar="HZ",
                    help="rate of the log's 3D channels for Foxglove (/tf, /scene/*), Hz of "
                         "simulated time; 0 = none (default: %(default)g)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")

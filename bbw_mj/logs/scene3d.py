@@ -20,8 +20,9 @@ control rate (the channel metadata ``rate_hz`` says which).  Their messages are
 written in blocks, after the last sample of every ``FLUSH_TIME`` of simulated time
 and at the end of the run (whichever loop wrote the samples: one file, byte for
 byte), so a chunk's 3D messages follow its samples rather than interleave with
-them: readers order by the chunks' message indexes (log time), as MCAP allows.  The geometry and poses
-come from a source such as :class:`bbw_mj.rig.scene.RigScene` (plain numbers).
+them: readers order by the chunks' message indexes (log time), as MCAP allows.
+The geometry and poses come from a source such as
+:class:`bbw_mj.rig.scene.RigScene` (plain numbers).
 """
 
 from __future__ import annotations
@@ -44,9 +45,7 @@ ARROW_HEAD_FRACTION = 0.25
 ARROW_SHAFT_DIAMETER, ARROW_HEAD_DIAMETER = 0.004, 0.010       # m
 ARROW_COLOR = (1.0, 0.55, 0.0, 1.0)
 CHAMBER_ALPHA = 0.85
-
-
-_FM = None
+_FM = None      # foxglove.messages once imported
 
 
 class SceneRateError(BbwError, ValueError):

@@ -19,6 +19,7 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
+from bbw_mj.errors import BbwError
 from bbw_mj.params.testbed import Testbed
 
 #: Display size of a hinge pivot: a pin along the joint axis, m (not in the MJCF).
@@ -62,6 +63,12 @@ class RigScene:
         body = lambda i: WORLD if i == 0 else _name(model, mujoco.mjtObj.mjOBJ_BODY, i, "body")
         self.bodies = [body(i) for i in range(1, model.nbody)]
         self.parents = [body(int(model.body_parentid[i])) for i in range(1, model.nbody)]
+        for g in range(model.ngeom):
+            if int(model.geom_type[g]) not in _KINDS:
+                raise BbwError(f"geom {_name(model, mujoco.mjtObj.mjOBJ_GEOM, g, 'geom')!r} "
+                               f"is a {mujoco.mjtGeom(int(model.geom_type[g])).name}: the 3D "
+                               "channels draw boxes, cylinders, capsules, spheres and "
+                               "ellipsoids (or --scene-rate 0)")
         self.geoms = [Shape(_name(model, mujoco.mjtObj.mjOBJ_GEOM, g, "geom"),
                             body(int(model.geom_bodyid[g])), _KINDS[int(model.geom_type[g])],
                             tuple(map(float, model.geom_size[g])),

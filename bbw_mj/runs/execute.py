@@ -21,6 +21,7 @@ from pathlib import Path
 
 import tomli_w
 
+from bbw_mj.logs.scene3d import DEFAULT_RATE
 from bbw_mj.runs.endings import signal_of, signals_recorded
 from bbw_mj.runs.outdir import OutputIOError, claim, io_error
 from bbw_mj.runs.spec import RunSpec
@@ -87,7 +88,7 @@ class _GuardedSink:
 
 def execute(spec: RunSpec, out: str | Path, *, progress=None, plots: bool = True,
             argv=None, log_name: str = "run.mcap", overwrite: bool = False,
-            problems=None, scene_rate: float = 100.0) -> RunOutput:
+            problems=None, scene_rate: float = DEFAULT_RATE) -> RunOutput:
     """Run ``spec``; write ``run.mcap``, ``summary.json`` and the plots into ``out``.
 
     ``out`` must not hold another output unless ``overwrite`` (its files are then
