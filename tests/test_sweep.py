@@ -331,7 +331,9 @@ def test_case_logs_are_identical_across_executors(tmp_path):
         contents.append([(p.parent.name, _log_contents(p)) for p in logs])
     assert contents[0] == contents[1]
     (_, (msgs, _, meta)), (_, (msgs_b, _, _)) = contents[0]
-    assert len(msgs) == 2 * 301 + 2 and msgs != msgs_b    # two different cases, full logs
+    # two different cases, full logs: sample + terms per sample, 2 events, and the 3D
+    # channels (the rig once, /tf and /scene/state at 100 Hz: samples 0, 100, 200, 300)
+    assert len(msgs) == 2 * 301 + 2 + 1 + 2 * 4 and msgs != msgs_b
     assert dict(meta)["run"]["command_line"].startswith("bbw-mj sweep case ")
 
 

@@ -38,7 +38,7 @@ INPUTS = ("time", "pedal_angle", "piston_position", "p1", "p2", "pad_force")
 DEFAULT_RATE = 100.0        # Hz of simulated time
 #: Simulated time between writes of the buffered 3D messages, s (one bulk write of the
 #: samples in between instead of one per display sample).
-FLUSH_TIME = 0.05
+FLUSH_TIME = 0.025
 #: Arrow length per newton of pad force, m/N (1 kN → 0.1 m), a quarter of it the head.
 ARROW_M_PER_N = 1e-4
 ARROW_HEAD_FRACTION = 0.25
