@@ -197,8 +197,9 @@ def test_memory_flat_in_run_length(tmp_path):
 def test_foxglove_layout_refers_to_logged_fields():
     from bbw_mj.logs.mcap import TOPICS
     layout = json.loads((Path(__file__).resolve().parents[1] / "docs" / "foxglove-layout.json").read_text())
-    paths = [p["value"] for cfg in layout["configById"].values() for p in cfg["paths"]]
-    paths += [cfg["xAxisPath"]["value"] for cfg in layout["configById"].values() if "xAxisPath" in cfg]
+    plots = [cfg for k, cfg in layout["configById"].items() if k.startswith("Plot!")]
+    paths = [p["value"] for cfg in plots for p in cfg["paths"]]
+    paths += [cfg["xAxisPath"]["value"] for cfg in plots if "xAxisPath" in cfg]
     assert len(paths) >= 10
     for p in paths:
         topic, group, field = p.split(".")
@@ -222,7 +223,9 @@ def test_same_inputs_same_seed_bit_identical_messages(reference_testbed, tmp_pat
 
     a = raw(execute(spec, tmp_path / "a", plots=False).log)
     b = raw(execute(spec, tmp_path / "b", plots=False).log)
-    assert a == b and len(a[0]) == 2 * 301 + 2      # sample + terms per sample, 2 events
+    # sample + terms per sample, 2 events; the 3D channels: the rig once, /tf and
+    # /scene/state at 100 Hz (samples 0, 100, 200, 300)
+    assert a == b and len(a[0]) == 2 * 301 + 2 + 1 + 2 * 4
 
 
 def test_message_templates_write_what_json_dumps_writes():

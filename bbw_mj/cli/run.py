@@ -12,6 +12,7 @@ from bbw_mj.cli.common import (
     print_rows,
     show_progress,
 )
+from bbw_mj.logs.scene3d import DEFAULT_RATE
 from bbw_mj.progress import ProgressBar
 
 
@@ -53,6 +54,9 @@ def register(sub) -> None:
     p.add_argument("--from", dest="from_log", default=None, metavar="LOG",
                    help="rerun the case recorded in LOG (bit for bit)")
     p.add_argument("--no-plots", action="store_true", help="skip the review plots")
+    p.add_argument("--scene-rate", type=float, default=DEFAULT_RATE, metavar="HZ",
+                   help="rate of the log's 3D channels for Foxglove (/tf, /scene/*), Hz of "
+                        "simulated time; 0 = none (default: %(default)g)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--strict", action="store_true",
                    help="refuse (exit 2) a run whose physics step or control rate does not "
@@ -182,7 +186,7 @@ def _cmd_run(args, folder, overwrite, live=None) -> int:
     pacer = Pacer() if args.realtime else None
     out = execute(spec, folder, progress=progress, plots=not args.no_plots,
                   argv=["bbw-mj", *args.argv], overwrite=overwrite, problems=problems,
-                  live=live, pacer=pacer)
+                  live=live, pacer=pacer, scene_rate=args.scene_rate)
     m = out.metrics
     rows = [
         ("scenario / controller", f"{spec.scenario.name} / {spec.controller}", ""),

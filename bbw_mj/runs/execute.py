@@ -21,6 +21,7 @@ from pathlib import Path
 
 import tomli_w
 
+from bbw_mj.logs.scene3d import DEFAULT_RATE
 from bbw_mj.runs.endings import signal_of, signals_recorded
 from bbw_mj.runs.outdir import OutputIOError, claim, io_error
 from bbw_mj.runs.spec import RunSpec
@@ -87,7 +88,8 @@ class _GuardedSink:
 
 def execute(spec: RunSpec, out: str | Path, *, progress=None, plots: bool = True,
             argv=None, log_name: str = "run.mcap", overwrite: bool = False,
-            problems=None, live=None, pacer=None) -> RunOutput:
+            problems=None, live=None, pacer=None,
+            scene_rate: float = DEFAULT_RATE) -> RunOutput:
     """Run ``spec``; write ``run.mcap``, ``summary.json`` and the plots into ``out``.
 
     ``out`` must not hold another output unless ``overwrite`` (its files are then
@@ -108,17 +110,22 @@ def execute(spec: RunSpec, out: str | Path, *, progress=None, plots: bool = True
     ``live``: a :class:`bbw_mj.logs.live.LiveServer` that gets everything the log
     writer writes; ``pacer``: a :class:`bbw_mj.runs.live.Pacer` (``--realtime``) put
     before the log in the sinks.
+    ``scene_rate`` (Hz of simulated time; 0 = none): the rate of the log's 3D
+    channels for Foxglove (:mod:`bbw_mj.logs.scene3d`), checked before the folder too.
     """
+    from bbw_mj.logs.scene3d import check_rate
     from bbw_mj.runs.validity import check_run
+    check_rate(scene_rate, spec.control_period)
     if problems is None:
         problems = check_run(spec)
     command = " ".join(argv) if argv else "bbw_mj.execute"
     with claim(out, "run", overwrite=overwrite, command=command) as folder:
-        return _execute(spec, folder, progress, plots, argv, log_name, problems, live, pacer)
+        return _execute(spec, folder, progress, plots, argv, log_name, problems, live, pacer,
+                        scene_rate)
 
 
 def _execute(spec, folder, progress, plots, argv, log_name, problems, live=None,
-             pacer=None) -> RunOutput:
+             pacer=None, scene_rate: float = DEFAULT_RATE) -> RunOutput:
     from bbw_mj.errors import SimulationDiverged
     from bbw_mj.logs.atomic import write_atomic
     from bbw_mj.logs.mcap import McapSink
@@ -138,9 +145,14 @@ def _execute(spec, folder, progress, plots, argv, log_name, problems, live=None,
     }
     log_path, partial = out / log_name, out / (log_name + PARTIAL)
     folder.add(partial.name, log_path.name, "summary.json")
+    scene = None
+    if scene_rate:
+        from bbw_mj.logs.scene3d import SceneChannels
+        from bbw_mj.rig.scene import RigScene
+        scene = SceneChannels(RigScene.from_testbed(spec.testbed), scene_rate)
     sink = _GuardedSink(McapSink(partial, units=CHANNELS, attachments=attachments,
                                  metadata=provenance(spec.sensors.seed, argv),
-                                 mirror=live), partial)
+                                 mirror=live, scene=scene), partial)
     guard = RunGuard(spec, sink, problems)   # validity warnings into /events and the summary
     sinks = [s for s in (pacer, sink, guard, progress) if s is not None]
     status, message, metrics, signum, failure = "ok", "", {}, None, None
