@@ -56,6 +56,8 @@ LEGACY = {
               "ranking.png", "maps.png"),
     "optimize": ("optimize.toml", "optimize.json", "history.csv", "best_testbed.toml",
                  "convergence.png"),
+    "identify": ("fitted_testbed.toml", "identify.json", "residuals_*.png", "validation_*.png"),
+    "excite": ("program.csv", "predicted.csv", "excite.json"),
 }
 #: Subfolders a kind writes (case records, per-case run folders): never removed by
 #: another kind's --overwrite, which refuses such a folder instead.
@@ -63,7 +65,8 @@ SUBFOLDERS = {"sweep": ("cases", "logs"), "optimize": ("cases", "logs")}
 #: Which legacy file identifies an earlier output of each kind.
 _SIGNATURE = {"run": ("summary.json", "run.mcap", "run.mcap.partial"),
               "compare": ("compare.csv",), "sweep": ("sweep.json", "results.csv"),
-              "optimize": ("optimize.json", "optimize.toml")}
+              "optimize": ("optimize.json", "optimize.toml"), "identify": ("identify.json",),
+              "excite": ("excite.json",)}
 RESUMABLE = ("sweep", "optimize")
 
 

@@ -1,0 +1,156 @@
+"""The outputs of ``bbw-mj identify``: fitted testbed TOML, identify.json, residual plots.
+
+``fitted_testbed.toml`` is a testbed file (``bbw-mj run/compare/sweep --testbed``) whose
+header comment names every record with its SHA-256 and gives the fitted values, their
+intervals, the flags and the fit quality.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+from bbw_mj.logs.atomic import write_atomic
+from bbw_mj.params.fields import slug
+from bbw_mj.params.testbed import load_testbed
+from bbw_mj.params.toml import to_toml_table
+from bbw_mj.studies.identify.fit import CONFIDENCE, FitResult
+from bbw_mj.studies.identify.records import RESPONSES
+
+#: Display unit of each channel: (scale from SI, label).
+_DISPLAY = {"pedal_angle": (1e3, "mrad"), "pedal_travel": (1e3, "mm"),
+            "piston_position": (1e3, "mm"), "p1": (1e-5, "bar"), "p2": (1e-5, "bar")}
+
+
+def _num(x):
+    return None if x is None or not math.isfinite(x) else float(x)
+
+
+def result_table(res: FitResult, records, validation=None, settings=None) -> dict:
+    """Everything of the fit as a JSON-ready table."""
+    fields = []
+    for i, name in enumerate(res.fields):
+        v, ci = float(res.value[i]), float(res.ci[i])
+        fields.append({"field": name, "start": float(res.start[i]), "value": v,
+                       "ci95_half_width": _num(ci),
+                       "ci95_relative": _num(ci / abs(v)) if v else None,
+                       "status": res.status[i]})
+    corr = [[_num(x) for x in row] for row in res.correlation]
+    return {"fields": fields, "correlation": corr, "condition": _num(res.condition),
+            "singular_values": [float(s) for s in res.singular_values],
+            "interval_inflation": res.inflation, "warnings": res.warnings,
+            "records": [{"name": r.name, "source": r.source, "sha256": r.sha256,
+                         "samples": int(r.time.size), "duration_s": r.duration,
+                         "quality": res.quality[r.name]} for r in records],
+            "validation": validation or {}, "cost": res.cost, "cases": res.cases,
+            "iterations": res.iterations, "wall_s": res.wall_s, "optimizer": res.message,
+            "settings": settings or {}}
+
+
+def header_text(res: FitResult, records, validation=None, start_name: str = "") -> str:
+    """The fitted testbed's header comment (lines without '#')."""
+    lines = [f"Testbed fitted by bbw-mj identify from '{start_name}' to "
+             f"{len(records)} record(s):"]
+    lines += [f"  {r.name}: {r.source} sha256 {r.sha256}" for r in records]
+    lines.append(f"Fitted fields (value ± {100 * CONFIDENCE:g} % half-width, start):")
+    for i, name in enumerate(res.fields):
+        ci = res.ci[i]
+        ci_text = f"± {ci:.4g}" if math.isfinite(ci) else "± inf"
+        lines.append(f"  {name} = {res.value[i]:.6g} {ci_text} (start {res.start[i]:.6g}) "
+                     f"[{res.status[i]}]")
+    lines.append("Fit quality (fit % = 100·(1 − |e|/|y − mean y|), rms SI):")
+    for rec in records:
+        q = res.quality[rec.name]
+        lines.append(f"  {rec.name}: " + ", ".join(
+            f"{ch} {m['fit_percent']:.2f} % (rms {m['rms']:.4g})" for ch, m in q.items()))
+    for name, q in (validation or {}).items():
+        lines.append(f"  validation {name}: " + ", ".join(
+            f"{ch} {m['fit_percent']:.2f} % (rms {m['rms']:.4g})" for ch, m in q.items()))
+    lines += [f"Warning: {w}" for w in res.warnings]
+    return "\n".join(lines)
+
+
+def write_fitted_testbed(res: FitResult, path: Path, header: str) -> Path:
+    """The fitted testbed as TOML with ``header`` as comments; read back and compared."""
+    import tomli_w
+    from bbw_mj.errors import BbwError
+    text = "".join(f"# {line}\n" for line in header.splitlines())
+    text += tomli_w.dumps(to_toml_table(res.testbed))
+    write_atomic(Path(path), text)
+    if load_testbed(path) != res.testbed:
+        raise BbwError(f"{path}: the written testbed does not read back identically")
+    return Path(path)
+
+
+def plot_residuals(record, simulated: dict, path: Path, title: str) -> Path:
+    """Measured and simulated responses and their residual, one row per channel."""
+    from bbw_mj.plots.figure import pyplot, save_figure
+    plt = pyplot()
+    chans = [c for c in RESPONSES if c in simulated]
+    fig, axes = plt.subplots(len(chans), 2, figsize=(11, 2.4 * len(chans)), squeeze=False,
+                             sharex=True)
+    t = record.time
+    for row, ch in zip(axes, chans):
+        k, unit = _DISPLAY[ch]
+        row[0].plot(t, k * record.responses[ch], lw=0.6, label="measured")
+        row[0].plot(t, k * simulated[ch], lw=0.8, label="simulated")
+        row[0].set_ylabel(f"{ch} [{unit}]")
+        row[1].plot(t, k * (simulated[ch] - record.responses[ch]), lw=0.5, color="C3")
+        row[1].set_ylabel(f"residual [{unit}]")
+        row[0].legend(loc="best", fontsize=7)
+    for ax in axes[-1]:
+        ax.set_xlabel("time [s]")
+    axes[0, 0].set_title(title, fontsize=9)
+    axes[0, 1].set_title("simulated − measured", fontsize=9)
+    return save_figure(fig, path)
+
+
+def write_outputs(folder: Path, res: FitResult, records, *, validation=None,
+                  validation_sims=None, validation_records=(), start_name="",
+                  settings=None) -> dict:
+    """fitted_testbed.toml, identify.json and residuals_*.png into ``folder``."""
+    files = {}
+    header = header_text(res, records, validation, start_name)
+    files["testbed"] = write_fitted_testbed(res, folder / "fitted_testbed.toml", header)
+    table = result_table(res, records, validation, settings)
+    table["validation_records"] = [{"name": r.name, "source": r.source, "sha256": r.sha256}
+                                   for r in validation_records]
+    files["json"] = folder / "identify.json"
+    write_atomic(files["json"], json.dumps(table, indent=2, allow_nan=False) + "\n")
+    for rec in records:
+        files[f"plot {rec.name}"] = plot_residuals(
+            rec, res.simulated[rec.name], folder / f"residuals_{slug(rec.name)}.png",
+            f"fit: {rec.name}")
+    for rec in validation_records:
+        files[f"validation {rec.name}"] = plot_residuals(
+            rec, validation_sims[rec.name], folder / f"validation_{slug(rec.name)}.png",
+            f"validation: {rec.name}")
+    return files
+
+
+def summary_lines(res: FitResult, records, validation=None) -> list[str]:
+    """The printed report."""
+    w = max(len(f) for f in res.fields)
+    out = [f"{'field':<{w}}  {'start':>11}  {'fitted':>11}  {'± 95 %':>10}  status"]
+    for i, f in enumerate(res.fields):
+        ci = res.ci[i]
+        rel = f"{100 * ci / abs(res.value[i]):.3g} %" if math.isfinite(ci) and res.value[i] \
+            else "inf"
+        out.append(f"{f:<{w}}  {res.start[i]:>11.5g}  {res.value[i]:>11.5g}  {rel:>10}  "
+                   f"{res.status[i]}")
+    out.append(f"condition of the normalized Jacobian {res.condition:.3g}; interval "
+               f"inflation for coloured residuals {res.inflation:.3g}")
+    if len(res.fields) > 1:
+        out.append("correlation:")
+        for i, f in enumerate(res.fields):
+            out.append(f"  {f:<{w}} " + " ".join(
+                "   nan" if not np.isfinite(x) else f"{x:+.2f}" for x in res.correlation[i]))
+    for name, q in [(r.name, res.quality[r.name]) for r in records] + \
+            [("validation " + k, v) for k, v in (validation or {}).items()]:
+        out.append(f"{name}: " + ", ".join(f"{ch} fit {m['fit_percent']:.2f} %"
+                                           for ch, m in q.items()))
+    out += [f"warning: {x}" for x in res.warnings]
+    return out
