@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -62,6 +63,10 @@ def register(sub) -> None:
                    help="highest chamber pressure, Pa (default 1.1 × the supply pressure)")
     p.add_argument("--fit", nargs="+", default=[], metavar="FIELD",
                    help="fields whose identifiability from the predicted record to report")
+    p.add_argument("--sensors", choices=("ideal", "realistic"), default="ideal",
+                   help="sensors measuring predicted.csv (realistic: 12-bit potentiometer, "
+                        "0.1 %% FS pressure noise; a dry run of identify)")
+    p.add_argument("--seed", type=int, default=1, help="noise seed of --sensors realistic")
     add_out_args(p, None, "output folder (default runs/excite)")
     _add_executor_args(p)
     p.set_defaults(func=cmd_excite)
@@ -123,8 +128,13 @@ def cmd_identify(args) -> int:
     records = [read_record(p) for p in args.records]
     held = [read_record(p) for p in args.validate]
     names = [r.name for r in records + held]
+    if len(set(names)) != len(names):       # e.g. two excite folders' predicted.csv
+        records, held = ([dataclasses.replace(r, name=f"{Path(r.source).parent.name}-{r.name}")
+                          for r in rs] for rs in (records, held))
+        names = [r.name for r in records + held]
     if len(set(names)) != len(names):
-        raise ParameterError("RECORD", names, "records of distinct file names", "repeated name")
+        raise ParameterError("RECORD", names, "records of distinct names (file stems, or "
+                             "folder-stem)", "repeated name")
     channels = {r.name: fitted_channels(r, args.channels) for r in records + held}
     step = args.physics_step if args.physics_step is not None else REPLAY_STEP
     if not 1e-7 <= step <= 1e-3:
@@ -174,6 +184,11 @@ def cmd_excite(args) -> int:
     _preflight(args, "excite", out)
     checked = check_program(testbed, exc, limits)
     cols = checked["columns"]
+    if args.sensors == "realistic":
+        from bbw_mj.params.presets import realistic
+        from bbw_mj.studies.excite import predicted_record
+        cols = predicted_record(testbed, exc, realistic(testbed, seed=args.seed).sensors)
+        del cols["piston_position"]             # the rig has no piston sensor
     ident = None
     if args.fit:
         ex = _executor(args)
@@ -188,7 +203,8 @@ def cmd_excite(args) -> int:
         write_record_csv({"time": cols["time"], "valve_command": cols["valve_command"]},
                          folder_path / "program.csv", what)
         write_record_csv(cols, folder_path / "predicted.csv",
-                         what + "\npredicted record (ideal sensors): bbw-mj identify reads it")
+                         what + f"\npredicted record ({args.sensors} sensors): bbw-mj identify "
+                                "reads it")
         table = {"testbed": testbed.name, "program": {k: getattr(exc, k) for k in (
             "kind", "duration_s", "amplitude", "f0_hz", "f1_hz", "step_s", "components",
             "preload_N", "ramp_s", "position_command", "position_s", "tail_s", "rate_hz")},

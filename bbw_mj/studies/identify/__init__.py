@@ -1,0 +1,1 @@
+"""Plant identification from measured records: records, replay, fit, report (docs/identify.md)."""
