@@ -378,9 +378,10 @@ def fit(problem: Problem, executor, *, max_iterations: int = 30, verbose: bool =
     S = hac_score_covariance(_record_scores(problem, sims, J0))
     ident = identifiability(J0, r, problem.fields, problem.scale, res.x, S)
     theta = np.where(ident["excited"], res.x, problem.theta0)
+    moved = [f for f, e in zip(problem.fields, ident["excited"]) if e] or ["nothing"]
     fitted = dataclasses.replace(
         problem.testbed(theta), name=problem.start.name + "-fitted",
-        description=f"{problem.start.name} with {', '.join(problem.fields)} fitted by bbw-mj "
+        description=f"{problem.start.name} with {', '.join(moved)} fitted by bbw-mj "
                     f"identify to {len(problem.records)} record(s)")
     if not np.array_equal(theta, res.x):
         sims = ev.simulate([theta])[0]
