@@ -106,6 +106,16 @@ class Problem:
             raise ParameterError("--fit", list(self.fields), "each field once", "repeated")
         bounds = [field_bounds(f) for f in self.fields]
         x0 = np.array([field_value(self.start, f) for f in self.fields])
+        from bbw_mj.loop.timing import LoopTiming
+        from bbw_mj.studies.identify.records import sample_interval_check
+        for rec in self.records:
+            sample_interval_check(rec.dt, rec.source or rec.name)
+            try:
+                LoopTiming(self.physics_step, rec.dt)
+            except ParameterError as err:
+                raise ParameterError("--physics-step", self.physics_step, "a step the sample "
+                                     f"interval {rec.dt:g} s is a whole multiple of",
+                                     err.reason, rec.source or None) from None
         self.scale = np.array([abs(x) if x != 0 else (0.01 * hi if math.isfinite(hi) else 1.0)
                                for x, (_, hi) in zip(x0, bounds)])
         self.lower = np.array([b[0] for b in bounds]) / self.scale
@@ -122,8 +132,21 @@ class Problem:
 
 
 def _case(testbed: Testbed, record, channels, physics_step):
-    """One replay (an executor task): the simulated channels."""
-    return replay(testbed, record, physics_step, channels)
+    """One replay (an executor task): the simulated channels; an error of bbw-mj comes
+    back as an :class:`IdentifyError` (one line, picklable across processes)."""
+    try:
+        return replay(testbed, record, physics_step, channels)
+    except BbwError as err:
+        raise IdentifyError(f"{record.name}: {err}") from None
+
+
+def _results(futures) -> list:
+    """The futures' results; a lost worker is an :class:`IdentifyError`."""
+    from concurrent.futures import BrokenExecutor
+    try:
+        return [f.result() for f in futures]
+    except BrokenExecutor as err:
+        raise IdentifyError(f"the executor lost a worker during a replay: {err}") from None
 
 
 def residual_vector(problem: Problem, sims: list) -> np.ndarray:
@@ -159,7 +182,9 @@ class Evaluator:
                                                   p.physics_step) for r in p.records]
         for key, futures in todo.items():
             try:
-                self.cache[key] = [f.result() for f in futures]
+                self.cache[key] = _results(futures)
+            except IdentifyError:
+                raise
             except BbwError as err:
                 raise IdentifyError(f"a replay failed at {self._describe(key)}: {err}") from None
             self.cases += len(futures)
@@ -347,8 +372,8 @@ def refine_drive_forces(problem: Problem, theta, executor) -> Problem:
     futures = [executor.submit(_case, tb, r, ("pad_force",), problem.physics_step)
                for r in problem.records]
     records = tuple(dataclasses.replace(r, drive_force=driver_force(tb, r) + r.pedal_force
-                                        - f.result()["pad_force"])
-                    for r, f in zip(problem.records, futures))
+                                        - sim["pad_force"])
+                    for r, sim in zip(problem.records, _results(futures)))
     return dataclasses.replace(problem, records=records)
 
 
@@ -399,7 +424,7 @@ def validate(testbed: Testbed, records, channels: dict, executor,
              physics_step: float = REPLAY_STEP) -> tuple[dict, dict]:
     """(quality, simulated) of ``testbed`` on held-out records (the fit's metrics)."""
     futures = [executor.submit(_case, testbed, r, channels[r.name], physics_step) for r in records]
-    sims = {r.name: f.result() for r, f in zip(records, futures)}
+    sims = {r.name: sim for r, sim in zip(records, _results(futures))}
     return ({r.name: record_quality(channels[r.name], r, sims[r.name]) for r in records}, sims)
 
 
