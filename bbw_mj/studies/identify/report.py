@@ -29,6 +29,17 @@ def _num(x):
     return None if x is None or not math.isfinite(x) else float(x)
 
 
+def _finite(obj):
+    """``obj`` with every non-finite float as None (JSON has no inf/nan)."""
+    if isinstance(obj, dict):
+        return {k: _finite(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_finite(v) for v in obj]
+    if isinstance(obj, float):
+        return _num(obj)
+    return obj
+
+
 def result_table(res: FitResult, records, validation=None, settings=None) -> dict:
     """Everything of the fit as a JSON-ready table."""
     fields = []
@@ -39,7 +50,7 @@ def result_table(res: FitResult, records, validation=None, settings=None) -> dic
                        "ci95_relative": _num(ci / abs(v)) if v else None,
                        "status": res.status[i]})
     corr = [[_num(x) for x in row] for row in res.correlation]
-    return {"fields": fields, "correlation": corr, "condition": _num(res.condition),
+    return _finite({"fields": fields, "correlation": corr, "condition": _num(res.condition),
             "singular_values": [float(s) for s in res.singular_values],
             "interval_inflation": res.inflation, "warnings": res.warnings,
             "records": [{"name": r.name, "source": r.source, "sha256": r.sha256,
@@ -47,7 +58,7 @@ def result_table(res: FitResult, records, validation=None, settings=None) -> dic
                          "quality": res.quality[r.name]} for r in records],
             "validation": validation or {}, "cost": res.cost, "cases": res.cases,
             "iterations": res.iterations, "wall_s": res.wall_s, "optimizer": res.message,
-            "settings": settings or {}}
+            "settings": settings or {}})
 
 
 def header_text(res: FitResult, records, validation=None, start_name: str = "") -> str:
