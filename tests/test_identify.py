@@ -35,8 +35,8 @@ from bbw_mj.studies.identify.report import write_outputs
 STEP = 2e-5
 FIELDS = ("valve.rated_flow", "fluid.bulk_modulus", "friction.coulomb",
           "valve.spool_frequency", "fluid.p_vapour")
-#: Sensor noise seed.  95 % intervals of 4 fields all cover the truth in about 4 of 5
-#: noise realizations; with seed 1 friction.coulomb misses by 1.8 half-widths (0.5 %).
+#: Sensor noise seed.  Over seeds 1–5, 18 of the 20 intervals of the 4 fields cover the
+#: truth; seeds 4 and 5 miss the spool frequency by 1.20 and 1.85 half-widths (docs/identify.md).
 SEED = 2
 
 
