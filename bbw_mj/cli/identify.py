@@ -119,7 +119,8 @@ def _bounds(problem, items) -> None:
 
 def cmd_identify(args) -> int:
     from bbw_mj.params.testbed import load_testbed, resolve_testbed_path
-    from bbw_mj.studies.identify.fit import Problem, fit, fitted_channels, validate
+    from bbw_mj.studies.identify.fit import (Problem, check_timing, fit, fitted_channels,
+                                             validate)
     from bbw_mj.studies.identify.records import read_record
     from bbw_mj.studies.identify.replay import REPLAY_STEP
     from bbw_mj.studies.identify.report import summary_lines, write_outputs
@@ -139,6 +140,7 @@ def cmd_identify(args) -> int:
     step = args.physics_step if args.physics_step is not None else REPLAY_STEP
     if not 1e-7 <= step <= 1e-3:
         raise ParameterError("--physics-step", step, "1e-7 <= step <= 1e-3 s")
+    check_timing(held, step)
     problem = Problem(start, tuple(args.fit), tuple(records),
                       {r.name: channels[r.name] for r in records}, _sigma(args.sigma), step)
     _bounds(problem, args.bound)

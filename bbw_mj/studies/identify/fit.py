@@ -80,6 +80,21 @@ def field_bounds(name: str) -> tuple[float, float]:
     return lo, hi
 
 
+def check_timing(records, physics_step: float) -> None:
+    """ParameterError unless every record's sample interval is a usable control period and
+    a whole multiple of ``physics_step`` s (checked before any replay)."""
+    from bbw_mj.loop.timing import LoopTiming
+    from bbw_mj.studies.identify.records import sample_interval_check
+    for rec in records:
+        sample_interval_check(rec.dt, rec.source or rec.name)
+        try:
+            LoopTiming(physics_step, rec.dt)
+        except ParameterError as err:
+            raise ParameterError("--physics-step", physics_step, "a step the sample "
+                                 f"interval {rec.dt:g} s is a whole multiple of",
+                                 err.reason, rec.source or None) from None
+
+
 def field_value(testbed: Testbed, name: str) -> float:
     head, tail = name.split(".")
     return float(getattr(getattr(testbed, head), tail))
@@ -106,16 +121,7 @@ class Problem:
             raise ParameterError("--fit", list(self.fields), "each field once", "repeated")
         bounds = [field_bounds(f) for f in self.fields]
         x0 = np.array([field_value(self.start, f) for f in self.fields])
-        from bbw_mj.loop.timing import LoopTiming
-        from bbw_mj.studies.identify.records import sample_interval_check
-        for rec in self.records:
-            sample_interval_check(rec.dt, rec.source or rec.name)
-            try:
-                LoopTiming(self.physics_step, rec.dt)
-            except ParameterError as err:
-                raise ParameterError("--physics-step", self.physics_step, "a step the sample "
-                                     f"interval {rec.dt:g} s is a whole multiple of",
-                                     err.reason, rec.source or None) from None
+        check_timing(self.records, self.physics_step)
         self.scale = np.array([abs(x) if x != 0 else (0.01 * hi if math.isfinite(hi) else 1.0)
                                for x, (_, hi) in zip(x0, bounds)])
         self.lower = np.array([b[0] for b in bounds]) / self.scale
