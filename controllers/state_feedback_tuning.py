@@ -53,7 +53,7 @@ from scipy.signal import place_poles
 from bbw_mj.errors import ParameterError
 from bbw_mj.params.fields import check_fields, option, quantity
 from bbw_mj.params.testbed import Testbed
-from bbw_mj.physics.hydraulics import spool_coefficients, spool_state_space
+from bbw_mj.physics.hydraulics import spool_coefficients, spool_state_space, spool_step_free
 from bbw_mj.physics.kinematics import LeverKinematics
 from bbw_mj.physics.linearization import _DIRECTIONS, LinearPlant, linearize
 from controllers.feedback_linearization import observer_gains
@@ -185,9 +185,9 @@ def _law_step(g: StateFeedbackGains, law: LawModel, xc, y):
     x_i1 = x_i + g.k_integral * T * e
     U = (g.k_position * e + g.k_velocity * ev + g.k_force * e_F + x_i1
          - g.k_spool * x_v - g.k_spool_rate * x_r)
-    if g.spool_hz > 0.0:      # spool_step's matrix form (linear: away from the stops)
-        a00, a01, a10, a11, b0, b1 = spool_coefficients(g.spool_hz, g.spool_damping, T)
-        x_v, x_r = a00 * x_v + a01 * x_r + b0 * U, a10 * x_v + a11 * x_r + b1 * U
+    if g.spool_hz > 0.0:      # the predictor's step, linear: away from the stops
+        x_v, x_r = spool_step_free(x_v, x_r, U,
+                                   *spool_coefficients(g.spool_hz, g.spool_damping, T))
     else:
         x_v, x_r = 0.0, 0.0
     return np.array([s_hat1, v_hat1, d_hat1, a_m1, x_i1, hp_y1, hp_u1, x_v, x_r]), U
@@ -401,8 +401,9 @@ def tune_state_feedback(testbed: Testbed, period: float,
                 zeta -= 1e-6
         elif given or excess(lo, z_lo) < 0.0:
             raise ParameterError("state-feedback tuning", cfg.gain_margin_db,
-                                 "margins met at the open-loop damping and the smallest "
-                                 "position pole", "no design keeps the margins")
+                                 "margins met at the open-loop damping and the given position "
+                                 "pole" if given else "margins met at the open-loop damping "
+                                 "and the smallest position pole", "no design keeps the margins")
         else:
             zeta = z_lo
     if given:

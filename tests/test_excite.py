@@ -59,6 +59,9 @@ def test_programs_are_checked_in_simulation():
         check_program(tb, Excitation("steps", duration_s=0.3, amplitude=0.1, step_s=0.1), SafeLimits())
     with pytest.raises(ExcitationError, match=r"p[12] = .* bar .* up to 50 bar"):
         check_program(tb, exc, SafeLimits(max_pressure_Pa=50e5))
+    # a margin of half the stroke leaves no range: refused by name, not by the program
+    with pytest.raises(ExcitationError, match=r"--stroke-margin 0.03 m: allowed below half"):
+        check_program(tb, exc, SafeLimits(stroke_margin_m=0.03))
 
 
 def test_preview_flags_what_the_program_cannot_identify():

@@ -203,9 +203,12 @@ def test_cli_identify_and_its_errors(case, tmp_path, capsys):
     assert load_testbed(fitted).valve.rated_flow > 1.1 * load_testbed("reference").valve.rated_flow
     assert main(["summary", "--testbed", str(fitted)]) == 0
     capsys.readouterr()
+    flow = load_testbed("reference").valve.rated_flow          # the default start's
     for bad, msg in ((["--fit", "valve.nope"], "unknown field"),
                      (["--fit", "valve.rated_flow", "--sigma", "p9=1"], "unknown channel"),
                      (["--fit", "valve.rated_flow", "--bound", "valve.rated_flow=1,2"], "LO <= start"),
+                     (["--fit", "valve.rated_flow", "--bound",     # LO = HI = the start value
+                       f"valve.rated_flow={flow!r},{flow!r}"], "LO < HI"),
                      (["--fit", "valve.rated_flow", "--channels", "p1"], "nothing to fit to")):
         code = main(["identify", rec.source, "--out", str(tmp_path / "bad"), *bad]
                     if bad[-1] != "p1" else

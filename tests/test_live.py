@@ -249,7 +249,8 @@ def test_port_without_live_and_bad_port_are_refused(tmp_path):
     from bbw_mj.cli.main import main
     assert main(["run", "--port", "0", "--out", str(tmp_path / "a")]) == 2
     assert main(["run", "--live", "--port", "70000", "--out", str(tmp_path / "b")]) == 2
-    assert not (tmp_path / "a").exists() and not (tmp_path / "b").exists()
+    assert main(["run", "--live", "--host", " ", "--out", str(tmp_path / "c")]) == 2   # not every interface
+    assert not any((tmp_path / n).exists() for n in "abc")
 
 
 def test_slow_and_vanishing_clients_and_sigint_leave_a_finished_log(tmp_path):

@@ -10,6 +10,7 @@ from pathlib import Path
 from bbw_mj.cli.common import add_out_args, add_testbed_arg
 from bbw_mj.cli.geometry import _add_executor_args, _claim, _executor, _preflight
 from bbw_mj.errors import ParameterError
+from bbw_mj.params.fields import slug
 
 
 def register(sub) -> None:
@@ -111,9 +112,10 @@ def _bounds(problem, items) -> None:
             raise ParameterError(f"--bound {name}", text, "LO,HI (two numbers, SI)") from None
         x0 = problem.theta0[i] * problem.scale[i]
         lo_d, hi_d = problem.lower[i] * problem.scale[i], problem.upper[i] * problem.scale[i]
-        if not (lo_d <= lo <= x0 <= hi <= hi_d) or not np.isfinite([lo, hi]).all():
+        if not (lo_d <= lo <= x0 <= hi <= hi_d and lo < hi) or not np.isfinite([lo, hi]).all():
             raise ParameterError(f"--bound {name}", text, f"{lo_d:.6g} <= LO <= start "
-                                 f"{x0:.6g} <= HI <= {hi_d:.6g}")
+                                 f"{x0:.6g} <= HI <= {hi_d:.6g}, LO < HI (to hold a field "
+                                 "fixed, leave it out of --fit)")
         problem.lower[i], problem.upper[i] = lo / problem.scale[i], hi / problem.scale[i]
 
 
@@ -133,9 +135,10 @@ def cmd_identify(args) -> int:
         records, held = ([dataclasses.replace(r, name=f"{Path(r.source).parent.name}-{r.name}")
                           for r in rs] for rs in (records, held))
         names = [r.name for r in records + held]
-    if len(set(names)) != len(names):
+    if len(set(names)) != len(names) or len({slug(n) for n in names}) != len(names):
         raise ParameterError("RECORD", names, "records of distinct names (file stems, or "
-                             "folder-stem)", "repeated name")
+                             "folder-stem), distinct also as file names",
+                             "repeated name (each names its plot file)")
     channels = {r.name: fitted_channels(r, args.channels) for r in records + held}
     step = args.physics_step if args.physics_step is not None else REPLAY_STEP
     if not 1e-7 <= step <= 1e-3:

@@ -69,7 +69,8 @@ def register(sub) -> None:
     p.add_argument("--port", type=int, default=None, metavar="N",
                    help=f"--live: TCP port, 0: the OS picks one (default: {LIVE_PORT})")
     p.add_argument("--realtime", action="store_true",
-                   help="pace simulated time to the wall clock (chunks of 0.05 s); prints "
+                   help="pace simulated time to the wall clock (chunks of 500 samples: 0.05 s at "
+                        "10 kHz); prints "
                         "the pacing jitter")
     p.set_defaults(func=cmd_run)
 
@@ -161,6 +162,10 @@ def _start_live(args):
                 raise ParameterError(flag, value, "only with --live")
         return None
     from bbw_mj.logs.live import LiveServer
+    if args.host is not None and not args.host.strip():
+        from bbw_mj.errors import ParameterError
+        raise ParameterError("--host", args.host, "an address or host name (default "
+                             f"{LIVE_HOST}; 0.0.0.0 for every interface)", "empty")
     live = LiveServer(LIVE_HOST if args.host is None else args.host,
                       LIVE_PORT if args.port is None else args.port)
     print(f"live: {live.url} (open it in Foxglove: Open connection → Foxglove WebSocket)",

@@ -198,14 +198,20 @@ def spool_coefficients(frequency_hz: float, damping: float, dt: float) -> tuple:
 
 
 @jitable
+def spool_step_free(x, xd, u, a00, a01, a10, a11, b0, b1):
+    """:func:`spool_step` without the stops: (x, ẋ) one step on, linear in all three
+    (what a linear analysis of it takes)."""
+    return a00 * x + a01 * xd + b0 * u, a10 * x + a11 * xd + b1 * u
+
+
+@jitable
 def spool_step(x, xd, u, a00, a01, a10, a11, b0, b1):
     """One exact zero-order-hold step of the spool (position x, rate ẋ) under command u.
 
     (a.., b..) is the discretized ẍ + 2ζω·ẋ + ω²·x = ω²·u; the spool stops at ±1.
     Scalar floats (part of :func:`hydraulic_step`).
     """
-    xn = a00 * x + a01 * xd + b0 * u
-    xdn = a10 * x + a11 * xd + b1 * u
+    xn, xdn = spool_step_free(x, xd, u, a00, a01, a10, a11, b0, b1)
     if xn > 1.0 or xn < -1.0:          # spool against its stop
         xn = 1.0 if xn > 1.0 else -1.0
         xdn = 0.0

@@ -146,7 +146,7 @@ def schematic_extent(testbeds: list[Testbed]) -> list[float]:
 TIME_PLOTS = (
     ("position", "Piston position (Fig. 8)", "time t [s]", "piston position s_k [mm]",
      [("piston_position_ref", 1e3, "reference s_kd", "4 3"),
-      ("piston_position", 1e3, "measured s_k", "")]),
+      ("piston_position", 1e3, "actual s_k (true)", "")]),
     ("error", "Tracking error", "time t [s]", "tracking error s_kd − s_k [mm]",
      [("tracking_error", 1e3, "s_kd − s_k", "")]),
     ("pressure", "Chamber pressures", "time t [s]", "pressure [bar]",

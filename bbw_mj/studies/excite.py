@@ -150,6 +150,9 @@ def check_program(testbed: Testbed, exc: Excitation, limits: SafeLimits) -> dict
         raise ExcitationError(f"the program diverges in simulation: {err}") from None
     t = cols["time"]
     L, m = testbed.cylinder.stroke, limits.stroke_margin_m
+    if not 2 * m < L:
+        raise ExcitationError(f"--stroke-margin {m:g} m: allowed below half the stroke "
+                              f"({L / 2:g} m of testbed '{testbed.name}')")
     p_max = limits.pressure(testbed)
     phi_max = testbed.geometry.phi_max
     checks = (

@@ -36,9 +36,10 @@ def driver_force(testbed: Testbed, record, phi: np.ndarray | None = None) -> np.
     measured pedal angle (or ``phi``, rad, e.g. a replay's: its window is 5 samples);
     ``record.drive_force`` when set and ``phi`` is None."""
     from scipy.signal import savgol_filter
-    if phi is not None:
-        acc = savgol_filter(phi, 5, 3, deriv=2, delta=record.dt)
+    def with_pad_inertia(acc):
         return record.pedal_force + testbed.inertia.pad_mass * testbed.geometry.r2 * acc
+    if phi is not None:
+        return with_pad_inertia(savgol_filter(phi, 5, 3, deriv=2, delta=record.dt))
     if record.drive_force is not None:
         return record.drive_force
     if "pedal_angle" in record.responses:
@@ -50,8 +51,7 @@ def driver_force(testbed: Testbed, record, phi: np.ndarray | None = None) -> np.
     w = max(5, int(round(ACCELERATION_WINDOW / record.dt)) | 1)
     if w >= phi.size:
         return record.pedal_force
-    acc = savgol_filter(phi, w, 3, deriv=2, delta=record.dt)
-    return record.pedal_force + testbed.inertia.pad_mass * testbed.geometry.r2 * acc
+    return with_pad_inertia(savgol_filter(phi, w, 3, deriv=2, delta=record.dt))
 
 
 def _feel():
