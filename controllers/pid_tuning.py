@@ -251,6 +251,19 @@ def loop_margins(plant: LinearPlant, gains: PidGains, period: float, direction: 
 
 
 # -- tuning ---------------------------------------------------------------------------
+def apply_points(profile, max_force: float, n: int = 9) -> tuple:
+    """n tuning points (travel m, pad force N) along the apply threshold of ``profile``
+    from rest up to the travel where it reaches ``max_force`` N (the profile's force at
+    full travel if that is less); ((0, 0),) for ``max_force`` ≤ 0."""
+    top = float(profile.apply_threshold(profile.s_max))
+    if max_force <= 0.0:
+        return ((0.0, 0.0),)
+    s_end = (profile.s_max if max_force >= top else
+             brentq(lambda x: float(profile.apply_threshold(x)) - max_force, 1e-6, profile.s_max))
+    return tuple((float(x), float(profile.apply_threshold(x)) if x > 0 else 0.0)
+                 for x in np.linspace(0.0, s_end, n))
+
+
 @dataclass(frozen=True)
 class PidConfig:
     """Tuning criterion and options of the baseline (SI)."""

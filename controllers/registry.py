@@ -4,7 +4,8 @@ Each entry names a controller, says what it is and how to build it (its
 options are the fields of its configuration dataclass); the controller modules
 are imported on first use.  ``plant_options`` gives the options a controller needs
 for a plant it is known to run on (e.g. the feedback-linearizing controller's
-compensation of a valve with spool dynamics).
+compensation of a valve with spool dynamics), ``case_options`` those for a feel and
+a scenario (the state-feedback design's operating points).
 """
 
 from __future__ import annotations
@@ -30,6 +31,8 @@ class ControllerEntry:
     plant_options: Callable[[object], dict] = _no_options   #: plant testbed -> default options
     #: () -> the dataclass of its options (None: free options, e.g. open-loop)
     config_class: Callable[[], type | None] = lambda: None
+    #: (feel profile, scenario) -> default options for the case (e.g. tuning points)
+    case_options: Callable[[object, object], dict] = lambda feel, scenario: {}
 
 
 def _fl_config():
@@ -68,6 +71,13 @@ def _state_feedback_plant_options(plant) -> dict:
             "valve_spool_damping": plant.valve.spool_damping}
 
 
+def _state_feedback_case_options(feel, scenario) -> dict:
+    """Margins kept at 5 points of the feel's apply threshold, rest to the scenario's
+    peak pad force (docs/baseline.md)."""
+    from controllers.pid_tuning import apply_points
+    return {"tuning_points": apply_points(feel, scenario.peak_force(), 5)}
+
+
 def _pid(model_testbed, period, **options):
     from controllers.pid import PidController
     from controllers.pid_tuning import PidConfig
@@ -98,7 +108,7 @@ REGISTRY: dict[str, ControllerEntry] = {e.name: e for e in (
     ControllerEntry("state-feedback", "linear state feedback on position, velocity and load "
                     "pressure, pole placement (baseline with the pressure sensors)",
                     _state_feedback, True, _state_feedback_plant_options,
-                    _state_feedback_config),
+                    _state_feedback_config, _state_feedback_case_options),
     ControllerEntry("open-loop", "plays a valve-command program (options: program=)",
                     _open_loop, False),
 )}

@@ -16,6 +16,7 @@ from bbw_mj.loop.simulate import simulate
 from bbw_mj.params.scenarios import BUILTIN
 from bbw_mj.runs.spec import RunSpec, spec_from_log
 from controllers import FEEDBACK_CONTROLLERS, make_controller
+from controllers.pid_tuning import apply_points
 from controllers.state_feedback import StateFeedbackController
 from controllers.state_feedback_tuning import (
     StateFeedbackConfig,
@@ -45,7 +46,9 @@ def test_registered_and_round_trips_through_a_log(tmp_path):
     assert spec.controller == "state-feedback"
     ctl = spec.build_controller()
     assert isinstance(ctl, StateFeedbackController)
-    assert ctl.config == StateFeedbackConfig()
+    # the registry's case options: 5 points of the apply threshold up to fast-apply's 350 N
+    points = apply_points(load_feel_profile("conventional"), 350.0, 5)
+    assert ctl.config == StateFeedbackConfig(tuning_points=points)
     again = RunSpec.from_tables(*spec.to_tables())
     assert np.array_equal(again.build_controller().params, ctl.params)
 
@@ -186,3 +189,30 @@ def test_spool_design_keeps_the_realistic_slow_push_steady(reference_testbed, pr
     r = spec.simulate()
     assert 20e5 < r["p1"].min() and r["p1"].max() < 85e5
     assert r.metrics["peak_piston_error_m"] < 1e-4
+
+
+def test_case_options_design_for_the_scenarios_peak_force(reference_testbed, profile):
+    """RunSpec.for_setting gives state feedback the tuning points of its case: 5 points of
+    the feel's apply threshold from rest to the scenario's peak pad force (600 N for
+    panic-stop, 350 N for slow-apply), the last one on the threshold at that force;
+    without the registry's options, none."""
+    for name, peak in (("panic-stop", 600.0), ("slow-apply", 350.0)):
+        spec = RunSpec.for_setting(reference_testbed, profile, BUILTIN[name],
+                                   controller="state-feedback")
+        points = spec.controller_config["tuning_points"]
+        assert len(points) == 5 and points[0] == (0.0, 0.0)
+        assert abs(points[-1][1] - peak) < 1e-6
+        assert abs(float(profile.apply_threshold(points[-1][0])) - peak) < 1e-6
+    bare = RunSpec.for_setting(reference_testbed, profile, BUILTIN["panic-stop"],
+                               controller="state-feedback", plant_options=False)
+    assert bare.controller_config == {}
+
+
+def test_apply_points_stop_at_the_profiles_full_travel(profile):
+    """A force beyond the feel's reach ends the points at full travel; none asked, rest."""
+    top = float(profile.apply_threshold(profile.s_max))
+    points = apply_points(profile, 10 * top, 3)
+    assert points[-1] == (profile.s_max, top)
+    assert apply_points(profile, 0.0) == ((0.0, 0.0),)
+    assert BUILTIN["sine"].peak_force() == pytest.approx(
+        max(BUILTIN["sine"].force(np.linspace(0, BUILTIN["sine"].duration, 200001))), rel=1e-6)

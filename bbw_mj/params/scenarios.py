@@ -134,6 +134,13 @@ class Scenario:
             return np.interp(t, self.times, self.forces)
         return scenario_forces(params, t.ravel()).reshape(t.shape)
 
+    def peak_force(self) -> float:
+        """max F_p over the scenario, N: its breakpoints or samples, and 20 001 times
+        (a sine's crest to its sampling)."""
+        t = np.linspace(0.0, self.duration, 20001)
+        knots = np.asarray(self.forces, dtype=float)
+        return float(max(np.max(self.force(t)), np.max(knots) if knots.size else 0.0))
+
     def force_at(self, t: float) -> float:
         """Scalar F_p(t), N: :func:`scenario_force` (the loop calls it twice a period)."""
         return scenario_force(self.params, float(t))

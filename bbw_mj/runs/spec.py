@@ -74,13 +74,15 @@ class RunSpec:
         setting, not the controller's model (e.g. a spool the controller does
         not know of).  With ``plant_options`` the controller gets the options
         its registry entry gives for the plant (e.g. feedback linearization
-        compensates a known spool lag).  ``timing``: control_period,
+        compensates a known spool lag) and for the feel and scenario (e.g. the
+        state-feedback design's operating points).  ``timing``: control_period,
         physics_step, duration (s).
         """
         entry = controller_entry(controller)
         st = presets.setting(setting, testbed, seed=seed)
         plant = st.plant.replace(**plant_changes) if plant_changes else st.plant
-        config = entry.plant_options(plant) if plant_options else {}
+        config = ({**entry.case_options(feel, scenario), **entry.plant_options(plant)}
+                  if plant_options else {})
         return cls(testbed=plant, feel=feel, scenario=scenario, controller=controller,
                    controller_config=config, controller_model=st.controller_model,
                    sensors=st.sensors, **timing)

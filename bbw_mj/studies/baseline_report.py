@@ -13,7 +13,6 @@ import dataclasses
 import math
 
 import numpy as np
-from scipy.optimize import brentq
 
 from bbw_mj.physics.linearization import (
     _DIRECTIONS,
@@ -23,18 +22,10 @@ from bbw_mj.physics.linearization import (
     running_state,
 )
 from controllers.pid import PidController
-from controllers.pid_tuning import PidConfig, loop_margins, tune_pid
+from controllers.pid_tuning import PidConfig, apply_points, loop_margins, tune_pid
 
 
 # -- report (docs/baseline.md) ---------------------------------------------------------
-def apply_points(profile, max_force: float, n: int = 9) -> tuple:
-    """n tuning points (travel m, pad force N) along the apply threshold of ``profile``
-    from rest up to the travel where it reaches ``max_force`` N."""
-    s_end = brentq(lambda x: float(profile.apply_threshold(x)) - max_force, 1e-6, profile.s_max)
-    return tuple((float(x), float(profile.apply_threshold(x)) if x > 0 else 0.0)
-                 for x in np.linspace(0.0, s_end, n))
-
-
 def _report(argv=None) -> None:
     ap = argparse.ArgumentParser(prog="python -m bbw_mj.studies.baseline_report",
                                  description="Tuning of the PID baseline (docs/baseline.md); "

@@ -8,7 +8,10 @@ with one parameter of the controllers' model off (valve gain ±10 %, bulk modulu
 ±10 %, seal friction ±10 %, valve gain +5 % alone); in parallel processes.  It writes
 the review figures of the feedback-linearizing runs into ``OUT/figures/``, the
 tables into ``OUT/results.md`` (and JSON), and prints them.  README's results
-section is that table.
+section is that table.  Each case is ``RunSpec.for_setting``'s, registry options
+included: feedback linearization and state feedback get the realistic plant's
+spool, and state feedback keeps its margins at 5 points of the feel's apply
+threshold up to the scenario's peak pad force.
 """
 
 from __future__ import annotations
@@ -35,9 +38,6 @@ ROBUSTNESS_SCENARIO = "fast-apply"
 ROBUSTNESS_CASES = [(c, ROBUSTNESS_SCENARIO, label) for label, _ in MODEL_ERRORS
                     for c in CONTROLLERS]
 CONTROL_PERIOD = 1e-4
-#: N, panic-stop's pad force: the state-feedback design keeps its margins at 5 points of
-#: the apply threshold up to it (docs/baseline.md).
-PANIC_FORCE_N = 600.0
 
 
 def _model_with_error(testbed, label: str):
@@ -66,12 +66,6 @@ def run_case(case, figures: str | None = None):
                                controller=ctrl_name,
                                setting="ideal" if robustness else setting_name,
                                control_period=CONTROL_PERIOD)
-    if ctrl_name == "state-feedback":    # margins kept along the apply threshold to 600 N
-        import dataclasses
-
-        from bbw_mj.studies.baseline_report import apply_points
-        spec = dataclasses.replace(spec, controller_config={
-            **spec.controller_config, "tuning_points": apply_points(profile, PANIC_FORCE_N, 5)})
     if robustness:                       # the ideal setting, one error in the model
         import dataclasses
         spec = dataclasses.replace(spec, controller_model=_model_with_error(testbed,
