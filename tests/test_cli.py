@@ -130,3 +130,16 @@ def test_report_is_self_contained(short_run, tmp_path):
     assert text.count("<script") == 2          # the embedded data and the inline script
     for needle in ("peak_piston_error_m", "git_commit", "[testbed.geometry]", "fast-apply"):
         assert needle in text, needle
+
+
+def test_a_closed_output_pipe_is_quiet(short_run):
+    """`bbw-mj inspect LOG | head -0`: the reader has closed the pipe before the first
+    line; the command stops with 141 (128 + SIGPIPE) and writes no error or traceback
+    (it printed "error: [Errno 32] Broken pipe")."""
+    proc = subprocess.Popen([sys.executable, "-m", "bbw_mj.cli", "inspect",
+                             str(short_run / "run.mcap")],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    proc.stdout.close()                       # before the child writes anything
+    err = proc.stderr.read().decode()
+    assert proc.wait(timeout=120) == 141, err
+    assert err == ""

@@ -97,6 +97,8 @@ def test_frame_transforms_at_the_stated_rate(run):
     meta = {c.topic: c.metadata for c in channels.values()}
     assert float(meta["/tf"]["rate_hz"]) == RATE
     assert [t for t, _ in decoded["/scene/rig"]] == [0]         # the geometry, once
+    # read_log counts what it does not read into arrays (bbw-mj inspect prints it)
+    assert read_log(run[1]).scene_messages == {t: len(decoded[t]) for t in TOPICS}
 
 
 def _by_child(msg):
@@ -257,6 +259,7 @@ def test_scene_off_leaves_the_other_channels_as_they_were(reference_testbed, tmp
     for name, arr in b.channels().items():
         assert np.array_equal(a.channels()[name], arr, equal_nan=True), name
     assert a.events == b.events
+    assert b.scene_messages == {}
 
 
 @pytest.mark.parametrize("rate", [-1.0, math.nan, math.inf, 20000.0])

@@ -66,6 +66,9 @@ def cmd_inspect(args) -> int:
               f"fields: {', '.join(k for k in fields if k != 'time')}")
     for name, md in log.metadata.items():
         print(f"  metadata {name}: " + ", ".join(f"{k}={v}" for k, v in md.items()))
+    if log.scene_messages:
+        print("  3D (Foxglove): " + ", ".join(f"{t} {n} messages"
+                                             for t, n in log.scene_messages.items()))
     print("  attachments: " + ", ".join(f"{k} ({len(v)} B)" for k, v in log.attachments.items()))
     for e in log.events:
         if e["kind"] != "start":

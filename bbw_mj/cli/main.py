@@ -1,6 +1,6 @@
 """The ``bbw-mj`` parser (one module per command family registers its commands) and the
 error handling: a :class:`~bbw_mj.errors.BbwError` or an OS error is one line on stderr
-and exit code 2, Ctrl-C exit code 130."""
+and exit code 2, Ctrl-C exit code 130, a closed output pipe silent with exit code 141."""
 
 from __future__ import annotations
 
@@ -28,6 +28,10 @@ def main(argv: list[str] | None = None) -> int:
     args.argv = argv
     try:
         return args.func(args)
+    except BrokenPipeError:        # the reader went away (`bbw-mj inspect LOG | head`)
+        import os
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())   # no flush error at exit
+        return 141                 # 128 + SIGPIPE, as a shell tool killed by it
     except (BbwError, OSError) as err:
         print(f"bbw-mj {args.command}: error: {err}", file=sys.stderr)
         return 2

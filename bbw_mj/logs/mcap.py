@@ -329,6 +329,8 @@ class LogData:
     attachments: dict[str, bytes]
     metadata: dict[str, dict[str, str]]
     events: list[dict] = field(default_factory=list)
+    #: the 3D channels' message counts by topic (their messages are not read into arrays)
+    scene_messages: dict[str, int] = field(default_factory=dict)
 
     def channels(self) -> dict[str, np.ndarray]:
         """The loop's channels by name (as in ``SimResult.channels``)."""
@@ -577,7 +579,7 @@ def read_log(path: str | Path, *, stream: bool = False) -> LogData:
     check_summary_crc(path)
     by_channel: dict[int, tuple] = {}          # id → (topic, encoding, schema, payloads, times)
     attachments, metadata = {}, {}
-    events = []
+    events, scene_messages = [], {}
     from mcap.exceptions import EndOfFile, RecordLengthLimitExceeded
     try:
         for kind, name, payload in _records(path, stream):
@@ -587,6 +589,7 @@ def read_log(path: str | Path, *, stream: bool = False) -> LogData:
                     events.append(_event(payload.data))
                     continue
                 if topic in SCENE_TOPICS and encoding == "protobuf":
+                    scene_messages[topic] = scene_messages.get(topic, 0) + 1
                     continue                 # the 3D channels: for Foxglove, not arrays
                 entry = by_channel.setdefault(cid, (topic, encoding, schema, [], []))
                 entry[3].append(payload.data)
@@ -636,4 +639,4 @@ def read_log(path: str | Path, *, stream: bool = False) -> LogData:
         if any("time" not in c for _, c in p):
             raise LogError(f"{path}: topic {name} has no 'time' field")
         log_times[name], topics[name] = _merge(p)
-    return LogData(path, topics, log_times, attachments, metadata, events)
+    return LogData(path, topics, log_times, attachments, metadata, events, scene_messages)
