@@ -376,6 +376,7 @@ def tune_state_feedback(testbed: Testbed, period: float,
     kff = feedforward_gains(testbed, cfg.feedforward_config, linearize(testbed, travel / r2,
                                                                         force))
 
+    @lru_cache(maxsize=None)          # the search asks some points twice (e.g. the cap)
     def excess(log_w, zeta):
         """Smallest excess over the criterion, dB or deg (< 0: violated)."""
         c = dataclasses.replace(cfg, oil_column_damping=zeta)
