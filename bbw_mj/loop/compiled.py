@@ -28,7 +28,6 @@ from __future__ import annotations
 
 import math
 
-import mujoco
 import numba
 import numpy as np
 from numba.core import types
@@ -38,8 +37,8 @@ from bbw_mj.jit import jit, mark_compiled
 from bbw_mj.loop.channels import COLUMN
 from bbw_mj.loop.metrics import metrics_feel_sample, metrics_sample
 from bbw_mj.params.scenarios import scenario_force
-from bbw_mj.rig.accessor import STATE_OK, gap_between, push_pad, seal_friction_force, state_code
-from bbw_mj.rig.native import as_pointer, call_model_data
+from bbw_mj.rig.accessor import STATE_OK, gap_between, push_pad
+from bbw_mj.rig.stepping import seal_friction, state_check, step_period
 from bbw_mj.rig.sensors import sensor_sample
 from bbw_mj.controllers.base import RESET_SIGNATURE, UPDATE_SIGNATURE, CompiledController
 from bbw_mj.controllers.feedback_linearization import fl_reset, fl_update
@@ -101,11 +100,9 @@ USER_UPDATE_TYPE = types.FunctionType(UPDATE_SIGNATURE)
 #: Slots of the ``ints`` argument (indices into MjData arrays and flags).
 (I_SUBSTEPS, I_PEDAL_QPOS, I_PISTON_QPOS, I_PISTON_DOF, I_ACT, I_GAUGE, I_ACTUATOR, I_PAD_BODY,
  I_PAD_SITE, I_EYE_SITE, I_END_SITE, I_CONTROLLER, I_NOISY_SENSORS, I_FEEL_RESIDUAL,
- I_RECORD_TERMS, I_FLAGS, I_FLAGS_NO_SENSORS, N_INTS) = range(18)
+ I_RECORD_TERMS, N_INTS) = range(16)
 #: Slots of the ``floats`` argument (SI).
-(F_PERIOD, F_R2, F_A1, F_A2, F_INV_R2, F_P_MAX, F_S_HI, N_FLOATS) = range(8)
-#: Slots of the ``addresses`` argument (uint64).
-A_MJ_STEP, A_MODEL, A_DATA, A_DISABLEFLAGS, N_ADDRESSES = range(5)
+(F_PERIOD, F_R2, F_A1, F_A2, F_INV_R2, N_FLOATS) = range(6)
 
 #: Outcomes of a chunk (the first element :func:`run_samples` returns).
 CHUNK_DONE, RUN_DONE, DIVERGED, BAD_COMMAND, BAD_FORCE = range(5)
@@ -116,14 +113,8 @@ PLANT_Q1, PLANT_Q2, PLANT_OPENING = 1, 2, 4
 
 
 @jit
-def _write_int32(address, value):
-    """Store ``value`` in the int32 at ``address`` (here: mjModel's disable flags)."""
-    numba.carray(as_pointer(address), (1,), np.int32)[0] = value
-
-
-@jit
-def run_samples(k0, k1, n_samples, ints, floats, addresses, warnings, efc,
-                qpos, qvel, act, sensordata, ctrl, xfrc, site_xmat, site_xpos, qfrc_damper,
+def run_samples(k0, k1, n_samples, ints, floats, physics,
+                qpos, act, sensordata, ctrl, xfrc, site_xmat, site_xpos,
                 plant_state, scenario, sensor_params, sensor_state, rng,
                 feel_params, feel_state, svf_params, svf_state, kin_params,
                 ctrl_params, ctrl_state, ctrl_out, metrics_params, metrics_feel, metrics_state,
@@ -142,8 +133,7 @@ def run_samples(k0, k1, n_samples, ints, floats, addresses, warnings, efc,
     half = 0.5 * T
     n_sub = ints[I_SUBSTEPS]
     kind = ints[I_CONTROLLER]
-    fn, model, data = addresses[A_MJ_STEP], addresses[A_MODEL], addresses[A_DATA]
-    flags_at = addresses[A_DISABLEFLAGS]
+    qvel = physics[7]
     pq, sq, sd, a = ints[I_PEDAL_QPOS], ints[I_PISTON_QPOS], ints[I_PISTON_DOF], ints[I_ACT]
     A1, A2, r2 = floats[F_A1], floats[F_A2], floats[F_R2]
     for k in range(k0, k1):
@@ -190,7 +180,7 @@ def run_samples(k0, k1, n_samples, ints, floats, addresses, warnings, efc,
         ctrl[ints[I_ACTUATOR]] = valve
         s_k = qpos[sq]
         v_k = qvel[sd]
-        friction = seal_friction_force(data, efc, qfrc_damper, sd)
+        friction = seal_friction(physics)
         gap = gap_between(site_xpos, ints[I_EYE_SITE], ints[I_END_SITE])
         row = rows[k - k0]
         row[C_TIME] = t
@@ -241,13 +231,8 @@ def run_samples(k0, k1, n_samples, ints, floats, addresses, warnings, efc,
         # the period's steps, the sensors computed in the last one only.
         push_pad(xfrc, site_xmat, ints[I_PAD_BODY], ints[I_PAD_SITE],
                  scenario_force(scenario, t + half))
-        if n_sub > 1:
-            _write_int32(flags_at, ints[I_FLAGS_NO_SENSORS])
-            for _ in range(n_sub - 1):
-                call_model_data(fn, model, data)
-            _write_int32(flags_at, ints[I_FLAGS])
-        call_model_data(fn, model, data)
-        code = state_code(warnings, act, qpos, qvel, a, sq, sd, floats[F_P_MAX], floats[F_S_HI])
+        step_period(physics, n_sub)
+        code = state_check(physics)
         if code != STATE_OK:
             return DIVERGED, k, code
     return CHUNK_DONE, k1, 0
@@ -276,7 +261,6 @@ class CompiledLoop:
         A CompiledController's functions are compiled and checked here (its
         :meth:`~bbw_mj.controllers.base.CompiledController.compiled_functions` raises)."""
         from bbw_mj.physics.kinematics import LeverKinematics
-        from bbw_mj.rig.native import disableflags_address, function_address
         from bbw_mj.controllers.feedback_linearization import FeedbackLinearizingController
         from bbw_mj.controllers.open_loop import OpenLoopValve
         from bbw_mj.controllers.pid import PidController
@@ -302,23 +286,15 @@ class CompiledLoop:
         ints[I_NOISY_SENSORS] = 0 if sensor_config.ideal else 1
         ints[I_FEEL_RESIDUAL] = 1 if metrics_sink.profile is not None else 0
         ints[I_RECORD_TERMS] = 1 if record_terms else 0
-        flags = int(model.opt.disableflags)
-        ints[I_FLAGS] = flags
-        ints[I_FLAGS_NO_SENSORS] = flags | int(mujoco.mjtDisableBit.mjDSBL_SENSOR)
         tb = rig.testbed
         floats = np.zeros(N_FLOATS)
         floats[F_PERIOD] = timing.control_period
         floats[F_R2], floats[F_A1], floats[F_A2] = tb.geometry.r2, tb.cylinder.A1, tb.cylinder.A2
         floats[F_INV_R2] = refgen.inv_r2
-        floats[F_P_MAX], floats[F_S_HI] = rig.p_max, tb.cylinder.stroke + 1e-3
-        addresses = np.zeros(N_ADDRESSES, dtype=np.uint64)
-        addresses[A_MJ_STEP] = function_address("mj_step")
-        addresses[A_MODEL], addresses[A_DATA] = model._address, data._address
-        addresses[A_DISABLEFLAGS] = disableflags_address(model)
         n_terms = len(controller.term_names)
-        args = (n_samples, ints, floats, addresses, rig.warning_addresses, rig.efc,
-                data.qpos, data.qvel, data.act, data.sensordata, data.ctrl, data.xfrc_applied,
-                data.site_xmat, data.site_xpos, data.qfrc_damper, plant_state,
+        args = (n_samples, ints, floats, rig.physics(),
+                data.qpos, data.act, data.sensordata, data.ctrl, data.xfrc_applied,
+                data.site_xmat, data.site_xpos, plant_state,
                 scenario.params, sensors.params, sensors.state, sensors.rng_pointers,
                 refgen.feel.params_array, refgen.feel.state_array, refgen.svf.params_array,
                 refgen.svf.state_array, refgen.kin.params_array,

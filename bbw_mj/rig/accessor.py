@@ -214,6 +214,27 @@ class Rig:
         joint damping (viscous a_f·ṡ) plus the frictionloss constraint force (Coulomb, sticking)."""
         return seal_friction_force(self.data._address, self.efc, self._qfrc_damper, self._sd)
 
+    def physics(self) -> tuple:
+        """The handle of :mod:`bbw_mj.rig.stepping` for this model and data (build it after
+        the hydraulics are installed; the loop passes it through unopened)."""
+        from bbw_mj.rig import stepping
+        from bbw_mj.rig.native import disableflags_address, function_address
+        model, data = self.model, self.data
+        pointers = np.zeros(stepping.N_POINTERS, dtype=np.uint64)
+        pointers[stepping.P_MJ_STEP] = function_address("mj_step")
+        pointers[stepping.P_MODEL], pointers[stepping.P_DATA] = model._address, data._address
+        pointers[stepping.P_DISABLEFLAGS] = disableflags_address(model)
+        indices = np.zeros(stepping.N_INDICES, dtype=np.int64)
+        flags = int(model.opt.disableflags)
+        indices[stepping.P_FLAGS] = flags
+        indices[stepping.P_FLAGS_NO_SENSORS] = flags | int(mujoco.mjtDisableBit.mjDSBL_SENSOR)
+        indices[stepping.P_PISTON_QPOS], indices[stepping.P_PISTON_DOF] = self._sq, self._sd
+        indices[stepping.P_ACT] = self._a
+        bounds = np.zeros(stepping.N_BOUNDS)
+        bounds[stepping.P_P_MAX], bounds[stepping.P_S_HI] = self.p_max, self._s_hi
+        return (pointers, indices, bounds, self.warning_addresses, self.efc, self._act,
+                self._qpos, self._qvel, self._qfrc_damper)
+
     def loop_gap(self) -> float:
         """Distance between rod eye and rod end, m (the loop-closure residual)."""
         return gap_between(self._site_xpos, self._eye, self._end)
