@@ -18,8 +18,10 @@ import time
 from pathlib import Path
 
 from bbw_mj.feel.profile import load_feel_profile
-from bbw_mj.logs.mcap import CDR_LE, TOPICS, McapSink
+from bbw_mj.logs.mcap import CDR_LE, McapSink
 from bbw_mj.loop.channels import CHANNELS
+
+TOPICS = CHANNELS.groups
 from bbw_mj.loop.simulate import simulate
 from bbw_mj.params.scenarios import BUILTIN
 from bbw_mj.params.testbed import load_testbed

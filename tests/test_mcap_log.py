@@ -18,7 +18,7 @@ from mcap.reader import make_reader
 
 from bbw_mj.errors import SimulationDiverged
 from bbw_mj.feel.profile import load_feel_profile
-from bbw_mj.logs.mcap import TOPICS, LogError, McapSink, read_log
+from bbw_mj.logs.mcap import LogError, McapSink, read_log
 from bbw_mj.loop.channels import CHANNELS
 from bbw_mj.loop.simulate import simulate
 from bbw_mj.params.scenarios import BUILTIN
@@ -68,7 +68,7 @@ def test_round_trip_exact_schemas_and_crcs(reference_testbed, tmp_path):
                 msg = decoders[channel.id](message.data)
                 k = int(round(msg.time / 1e-4))
                 if channel.topic == "/sample":
-                    for topic, fields in TOPICS.items():
+                    for topic, fields in CHANNELS.groups.items():
                         group = getattr(msg, topic.strip("/"))
                         for f in fields:
                             assert getattr(group, f) == r[f][k] or (
@@ -197,7 +197,6 @@ def test_memory_flat_in_run_length(tmp_path):
 
 
 def test_foxglove_layout_refers_to_logged_fields():
-    from bbw_mj.logs.mcap import TOPICS
     layout = json.loads((Path(__file__).resolve().parents[1] / "docs" / "foxglove-layout.json").read_text())
     plots = [cfg for k, cfg in layout["configById"].items() if k.startswith("Plot!")]
     paths = [p["value"] for cfg in plots for p in cfg["paths"]]
@@ -205,7 +204,7 @@ def test_foxglove_layout_refers_to_logged_fields():
     assert len(paths) >= 10
     for p in paths:
         topic, group, field = p.split(".")
-        assert topic == "/sample" and field in TOPICS["/" + group], p
+        assert topic == "/sample" and field in CHANNELS.groups["/" + group], p
 
 
 def test_same_inputs_same_seed_bit_identical_messages(reference_testbed, tmp_path):

@@ -5,7 +5,7 @@ Layout (docs/logs.md):
 * ``/sample``: one message per control sample, log_time = publish_time =
   simulation time in ns, encoded as CDR with a ``ros2msg`` schema
   (``bbw_mj/Sample``: ``time`` in s, then one nested message per group of the
-  loop's channels, ``TOPICS``), the unit of every field in the schema's
+  loop's channels, :func:`sample_groups`), the unit of every field in the schema's
   comments; Foxglove decodes and plots it natively
   (``/sample.piston.piston_position``);
 * ``/controller``: the controller's named internal terms, CDR with a schema
@@ -44,20 +44,20 @@ from bbw_mj.errors import BbwError
 from bbw_mj.logs.mcap_bulk import add_rows
 from bbw_mj.logs.scene3d import TOPICS as SCENE_TOPICS
 
-#: Group → channels of ``bbw_mj.loop.channels.CHANNELS`` it carries: the nested messages of a
-#: ``/sample`` message (and, in the earlier layout, one topic each).
-TOPICS = {
-    "/driver": ("driver_force", "pad_force", "pad_force_measured"),
-    "/pedal": ("pedal_angle", "pedal_angle_measured", "pedal_travel"),
-    "/feel": ("travel_feel", "travel_feel_velocity", "travel_ref", "travel_ref_velocity",
-              "travel_ref_acceleration", "travel_ref_jerk", "feel_phase"),
-    "/piston": ("piston_position_ref", "piston_velocity_ref", "piston_acceleration_ref",
-                "piston_jerk_ref", "piston_position", "piston_velocity", "tracking_error"),
-    "/hydraulics": ("p1", "p2", "p1_measured", "p2_measured", "flow_1", "flow_2",
-                    "piston_force", "seal_friction"),
-    "/valve": ("valve_command", "valve_command_unsaturated", "valve_opening"),
-    "/diagnostics": ("loop_gap",),
-}
+
+
+def sample_groups(units) -> dict[str, tuple[str, ...]]:
+    """Group → the channels it carries: the nested messages of a ``/sample`` message (and,
+    in the earlier layout, one topic each).  ``units`` is the loop's channel table
+    (``bbw_mj.loop.channels.CHANNELS``, whose ``groups`` come from the channels'
+    declarations); a plain name → unit mapping puts every channel but ``time`` into
+    one group, ``/channels``."""
+    groups = getattr(units, "groups", None)
+    if groups is None:
+        return {"/channels": tuple(name for name in units if name != "time")}
+    return dict(groups)
+
+
 SIM_TIME_PER_CHUNK = 0.05  # s of simulated time per zstd chunk (a kill loses at most this)
 SAMPLE_TOPIC = "/sample"
 #: CDR encapsulation header: plain CDR, little endian (what ROS 2 writes).
@@ -97,10 +97,12 @@ def _group_type(topic: str) -> str:
 
 
 def sample_schema(units: dict) -> str:
-    """The ros2msg definition of ``bbw_mj/Sample``: time, then one nested message per group."""
+    """The ros2msg definition of ``bbw_mj/Sample``: time, then one nested message per group
+    (:func:`sample_groups`)."""
+    groups = sample_groups(units)
     lines = ["# One control sample of a bbw-mj run (SI units).", "float64 time  # s, simulation time"]
-    lines += [f"{_group_type(t)} {t.strip('/')}" for t in TOPICS]
-    for topic, fields in TOPICS.items():
+    lines += [f"{_group_type(t)} {t.strip('/')}" for t in groups]
+    for topic, fields in groups.items():
         lines += [_MSG_RULE, f"MSG: {_group_type(topic)}"]
         lines += [f"float64 {f}  # {units.get(f, '')}".rstrip() for f in fields]
     return "\n".join(lines) + "\n"
@@ -170,7 +172,8 @@ class McapSink:
 
     def start(self, info: dict) -> None:
         from mcap.writer import CompressionType, Writer
-        n_fields = 1 + sum(len(v) for v in TOPICS.values())
+        groups = sample_groups(self.units)
+        n_fields = 1 + sum(len(v) for v in groups.values())
         per_sample = 8 * n_fields + 8 * 24 + 120  # bytes: sample, controller terms, records
         chunk = int(max(32 * 1024, SIM_TIME_PER_CHUNK / info["control_period"] * per_sample))
         self.path.parent.mkdir(parents=True, exist_ok=True)
@@ -185,7 +188,7 @@ class McapSink:
         w.start(profile="", library="bbw-mj")
         sid = w.register_schema("bbw_mj/Sample", "ros2msg", sample_schema(self.units).encode())
         self._sample_channel = w.register_channel(SAMPLE_TOPIC, "cdr", sid)
-        self._sample_fields = [f for fields in TOPICS.values() for f in fields]
+        self._sample_fields = [f for fields in groups.values() for f in fields]
         self._sample_struct = struct.Struct(f"<{n_fields}d")
         self._ctrl_channels = {}
         sid = w.register_schema("bbw_mj.event", "jsonschema", json.dumps(

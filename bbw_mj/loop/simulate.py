@@ -1,15 +1,18 @@
-"""The closed loop: :func:`simulate` steps the rig, samples the sensors, holds the valve command.
+"""The closed loop: :func:`simulate` drives the sample kernel over a run, in chunks.
 
 The loop owns timing (:class:`~bbw_mj.loop.timing.LoopTiming`: the control
-period T is a whole multiple of the physics step).  At each sample t_k = k·T it
-reads the sensors, runs the reference generator and the controller exactly
-once, holds the valve command for the next T (zero-order hold, as on the rig's
-real-time computer), and pushes the driver's force (perpendicular to the lever,
-the scenario's value at the period's midpoint) onto the pad.  Each sample holds
-every channel of :data:`~bbw_mj.loop.channels.CHANNELS` by name; it is recorded
-into arrays and handed to the injected sinks (MCAP writer, progress bar, the
-online metrics of :mod:`bbw_mj.loop.metrics`).  The rig's quantities come from
-one :class:`~bbw_mj.rig.accessor.Rig`.
+period T is a whole multiple of the physics step).  At each sample t_k = k·T the
+kernel of :mod:`bbw_mj.loop.compiled` reads the sensors, runs the reference
+generator and the controller exactly once, holds the valve command for the next
+T (zero-order hold, as on the rig's real-time computer), pushes the driver's
+force (perpendicular to the lever, the scenario's value at the period's
+midpoint) onto the pad and steps the rig.  :func:`simulate` is the driver around
+it: it builds the run, runs its chunks (compiled, or with a Python controller
+between the kernel's two halves), records each chunk's rows of
+:data:`~bbw_mj.loop.channels.CHANNELS` into arrays, hands them to the injected
+sinks (MCAP writer, progress bar), checks for a stop request between chunks and
+turns a sample's outcome into the error it means.  The online metrics
+(:mod:`bbw_mj.loop.metrics`) are computed in the kernel.
 """
 
 from __future__ import annotations
@@ -30,8 +33,9 @@ from bbw_mj.errors import ParameterError, SimulationDiverged
 from bbw_mj.interrupts import RUN_SIGNALS, check_stop
 from bbw_mj.feel.profile import check_travel
 from bbw_mj.feel.reference import ReferenceGenerator
-from bbw_mj.loop.channels import CHANNELS, COLUMN, FEEL_PHASE, check_sample, row_of
-from bbw_mj.loop.compiled import (BAD_COMMAND, BAD_FORCE, DIVERGED, RUN_DONE, CompiledLoop)
+from bbw_mj.loop.channels import CHANNELS, COLUMN, ROW
+from bbw_mj.loop.compiled import (BAD_COMMAND, BAD_FORCE, DIVERGED, RUN_DONE, CompiledChunks,
+                                  LoopRun, PythonChunks, chunks_of)
 from bbw_mj.loop.metrics import MetricsSink
 from bbw_mj.loop.timing import LoopTiming
 from bbw_mj.params.scenarios import Scenario
@@ -139,11 +143,11 @@ def simulate(testbed: Testbed, profile, scenario: Scenario, controller, *,
     Raises :class:`SimulationDiverged` (after finishing the sinks) when the
     state becomes non-finite or non-physical (:meth:`Rig.check_state`).
 
-    With ``compiled`` (the default) a run whose blocks all have a compiled form (the
-    built-in controllers or a :class:`bbw_mj.controllers.base.CompiledController`, the
-    compiled hydraulics) runs in chunks of :func:`bbw_mj.loop.compiled.run_samples`,
-    with the same results bit for bit; any other controller runs sample by sample
-    in Python.
+    With ``compiled`` (the default) a :class:`bbw_mj.controllers.base.CompiledController`
+    (the built-ins are) on the compiled hydraulics runs in chunks of
+    :func:`bbw_mj.loop.compiled.run_samples`; any other controller, or the Python
+    hydraulics, runs sample by sample with the same compiled halves of the sample around
+    the controller's Python ``update``: the same results bit for bit.
     """
     check_travel(profile, testbed)
     spec = build_spec(testbed, timestep=physics_step)
@@ -155,7 +159,6 @@ def simulate(testbed: Testbed, profile, scenario: Scenario, controller, *,
                              "controller built for another period")
     data = mujoco.MjData(model)
     rig = Rig(model, data, testbed)
-    idx = rig.index
     plant = HydraulicCylinder(model, testbed)
     ctrl_model = controller_testbed or getattr(controller, "model", None) or testbed
     kin_ctrl = LeverKinematics.from_testbed(ctrl_model)
@@ -166,14 +169,11 @@ def simulate(testbed: Testbed, profile, scenario: Scenario, controller, *,
     if not (math.isfinite(T) and 0 <= T <= 3600):
         raise ParameterError("duration", T, "0 <= duration <= 3600 s")
     n_samples = int(math.floor(T / control_period + 1e-9)) + 1
-    n_sub = timing.substeps
     dt = timing.physics_step
-    r2 = testbed.geometry.r2
-    A1, A2 = testbed.cylinder.A1, testbed.cylinder.A2
     metrics_sink = MetricsSink(profile)
     sinks = [metrics_sink, *sinks]
-    # One row per sample, columns in CHANNELS order (split into arrays at the end).
-    rows = np.empty((n_samples if record else 0, len(CHANNELS)))
+    # One row per sample (split into arrays at the end).
+    rows = np.empty(n_samples if record else 0, ROW)
     terms: dict[str, np.ndarray] = {}
     info = {"testbed": testbed.name, "scenario": scenario.name, "controller": controller.name,
             "control_period": control_period, "physics_step": dt, "samples": n_samples,
@@ -181,123 +181,30 @@ def simulate(testbed: Testbed, profile, scenario: Scenario, controller, *,
     for sink in sinks:
         sink.start(info)
 
-    qa, da, aa = plant.qpos_adr, plant.dof_adr, plant.act_adr
-    pedal_qpos, gauge = idx.pedal_qpos, idx.sensor_pad_force
-    qpos, qvel, act, sensordata, ctrl = data.qpos, data.qvel, data.act, data.sensordata, data.ctrl
-    actuator = plant.actuator_id
-    apply_pad_force, seal_friction = rig.apply_pad_force, rig.seal_friction
-    loop_gap, check_state = rig.loop_gap, rig.check_state
-    f = float
     status, message = "ok", ""
-    k = 0
-    half_period = 0.5 * control_period
-    opt = model.opt
-    flags = int(opt.disableflags)
-    flags_without_sensors = flags | int(mujoco.mjtDisableBit.mjDSBL_SENSOR)
-    wall_physics, wall_start = 0.0, perf_counter()
+    wall_start = perf_counter()
     mj_messages: list[str] = []          # MuJoCo's warnings, never MUJOCO_LOG.TXT
+    chunks = None
     try:
         with hydraulics_installed(plant, data=data), collected_warnings(mj_messages):
             rig.reset_to_rest(None if init is None else lambda: init(model, data, plant))
             refgen.reset(0.0)
-            compiled_loop = None if not compiled else CompiledLoop.of(
-                model=model, data=data, rig=rig, plant=plant, controller=controller,
-                refgen=refgen, sensors=sens, sensor_config=sensor_cfg, scenario=scenario,
-                metrics_sink=metrics_sink, timing=timing, n_samples=n_samples,
-                record_terms=record or bool(sinks[1:]))
-            info["compiled"] = compiled_loop is not None
-            if compiled_loop is not None:
-                k = _run_compiled(compiled_loop, n_samples, control_period, sinks[1:], rig,
-                                  rows if record else None, terms if record else None)
-            else:
-                for k in range(n_samples):
-                    t = k * control_period
-                    phi = qpos[pedal_qpos]
-                    p1, p2 = act[aa], act[aa + 1]
-                    gauge_force = -sensordata[gauge]
-                    meas = sens.sample(t, phi, p1, p2, gauge_force)
-                    ref = refgen.step(meas.pad_force)
-                    if k == 0:
-                        controller.reset(meas, ref)
-                    cmd = controller.update(meas, ref)
-                    if not math.isfinite(cmd.valve):
-                        raise SimulationDiverged(t, f"non-finite valve command {cmd.valve!r} from "
-                                                 f"controller '{controller.name}'",
-                                                 rig.state())
-                    ctrl[actuator] = cmd.valve
-                    s_k = qpos[qa]
-                    tf, pk = ref.travel_f, ref.piston
-                    values = {
-                        "time": f(t),
-                        "driver_force": f(scenario.force_at(t)),
-                        "pad_force": f(gauge_force),
-                        "pad_force_measured": f(meas.pad_force),
-                        "pedal_angle": f(phi),
-                        "pedal_angle_measured": f(meas.pedal_angle),
-                        "pedal_travel": f(r2 * phi),
-                        "travel_feel": f(ref.travel),
-                        "travel_feel_velocity": f(ref.travel_velocity),
-                        "travel_ref": f(tf[0]),
-                        "travel_ref_velocity": f(tf[1]),
-                        "travel_ref_acceleration": f(tf[2]),
-                        "travel_ref_jerk": f(tf[3]),
-                        "piston_position_ref": f(pk[0]),
-                        "piston_velocity_ref": f(pk[1]),
-                        "piston_acceleration_ref": f(pk[2]),
-                        "piston_jerk_ref": f(pk[3]),
-                        "piston_position": f(s_k),
-                        "piston_velocity": f(qvel[da]),
-                        "tracking_error": f(pk[0] - s_k),
-                        "p1": f(p1),
-                        "p2": f(p2),
-                        "p1_measured": f(meas.p1),
-                        "p2_measured": f(meas.p2),
-                        "valve_command": f(cmd.valve),
-                        "valve_command_unsaturated": f(cmd.valve_unsaturated),
-                        "valve_opening": f(plant.valve_opening) if k else 0.0,
-                        "flow_1": f(plant.q1),
-                        "flow_2": f(plant.q2),
-                        "piston_force": f(p1 * A1 - p2 * A2),
-                        "seal_friction": seal_friction(),
-                        "loop_gap": loop_gap(),
-                        "feel_phase": FEEL_PHASE[ref.phase],
-                    }
-                    if k == 0:
-                        check_sample(values)
-                    if record:
-                        rows[k] = row_of(values)
-                        for name, value in cmd.terms.items():
-                            arr = terms.get(name)
-                            if arr is None:
-                                arr = terms[name] = np.full(n_samples, np.nan)
-                            arr[k] = value
-                    for sink in sinks:
-                        sink.sample(k, values, cmd.terms)
-                    if k == n_samples - 1:
-                        break
-                    check_stop()
-                    # The driver's force at the period's midpoint, held over the period
-                    # (midpoint rule: O(T²·F̈) ≈ 1e-3 N on fast-apply), perpendicular
-                    # to the lever; then the physics steps of the period.  The sensors
-                    # are read at samples only, so MuJoCo computes them in the last
-                    # step alone (they do not act on the dynamics: same state, bit for
-                    # bit; the force sensor's pass is ~8 % of a step, docs/performance.md).
-                    apply_pad_force(scenario.force_at(t + half_period))
-                    w0 = perf_counter()
-                    if n_sub > 1:
-                        opt.disableflags = flags_without_sensors
-                        mujoco.mj_step(model, data, nstep=n_sub - 1)
-                        opt.disableflags = flags
-                    mujoco.mj_step(model, data)
-                    wall_physics += perf_counter() - w0
-                    check_state(t + control_period)
+            run = LoopRun(data=data, rig=rig, plant=plant, refgen=refgen, sensors=sens,
+                          sensor_config=sensor_cfg, scenario=scenario,
+                          metrics_sink=metrics_sink, timing=timing, n_samples=n_samples,
+                          record_terms=record or bool(sinks[1:]))
+            chunks = chunks_of(run, controller, compiled)
+            info["compiled"] = isinstance(chunks, CompiledChunks)
+            _run_chunks(chunks, n_samples, control_period, sinks[1:], rig,
+                        rows if record else None, terms if record else None)
     except SimulationDiverged as err:
         status, message = "diverged", str(err)
         raise
     except KeyboardInterrupt as err:     # Ctrl-C, or a handler's subclass carrying .signum
         by = signal.Signals(getattr(err, "signum", signal.SIGINT)).name
         # (the compiled loop's sample index is not known here: the event's time says it)
-        where = "" if info.get("compiled") else f" at t = {k * control_period:.6f} s"
+        where = ("" if not isinstance(chunks, PythonChunks)
+                 else f" at t = {chunks.k * control_period:.6f} s")
         status, message = "interrupted", f"interrupted by {by}{where}"
         raise
     except Exception as err:  # noqa: BLE001 - the sinks must close on any error
@@ -321,10 +228,11 @@ def simulate(testbed: Testbed, profile, scenario: Scenario, controller, *,
     info["status"] = status
     # Wall-clock profile of the run (not logged: logs hold only simulation results).
     info["wall_s"] = perf_counter() - wall_start
-    #: inside mj_step (MuJoCo + hydraulics); the compiled loop cannot tell it apart: NaN
-    info["wall_physics_s"] = math.nan if info.get("compiled") else wall_physics
+    #: inside the physics steps: both loops step inside the compiled sample_out, which
+    #: cannot tell them apart: NaN
+    info["wall_physics_s"] = math.nan
     # A run that stopped early (divergence) raised above; here every row is filled.
-    ch = {name: rows[:, i].copy() for i, name in enumerate(CHANNELS)} if record else {}
+    ch = {name: rows[name].copy() for name in CHANNELS} if record else {}
     return SimResult(ch, terms, timing, warnings, plant.cavitation_steps, info,
                      metrics_sink.metrics(warnings, plant.cavitation_steps), profile)
 
@@ -364,37 +272,42 @@ def _interrupts_deferred():
 CHUNK_SAMPLES = 500
 
 
-def _run_compiled(loop: CompiledLoop, n_samples: int, period: float, sinks, rig: Rig,
-                  rows: np.ndarray | None, terms: dict | None) -> int:
-    """Run every sample in compiled chunks; record and hand each to ``sinks`` (the online
-    metrics are computed inside); returns the last sample's index.  Raises what the
-    Python loop raises at the same sample."""
+def _run_chunks(chunks, n_samples: int, period: float, sinks, rig: Rig,
+                rows: np.ndarray | None, terms: dict | None) -> int:
+    """Run every sample in chunks of ``chunks`` (:class:`CompiledChunks` or
+    :class:`PythonChunks`; the online metrics are computed inside); record and hand each
+    chunk to ``sinks``; returns the last sample's index.  Raises what a sample's outcome
+    says: the divergence, a non-finite command or measured pad force."""
     n_chunk = min(CHUNK_SAMPLES, n_samples)
-    buffer = np.empty((n_chunk, len(CHANNELS)))
-    term_buffer = np.empty((n_chunk, loop.n_terms))
-    names = loop.controller.term_names
-    terms_of = loop.controller.terms_of
-    chunked = [s for s in sinks if hasattr(s, "samples")]     # a chunk at once (MCAP writer)
-    others = [s for s in sinks if not hasattr(s, "samples")]
+    buffer = np.empty(n_chunk, ROW)
+    columns = buffer.view(np.float64).reshape(n_chunk, len(CHANNELS))    # the same memory
+    term_buffer = np.empty((n_chunk, chunks.n_terms))
+    python = isinstance(chunks, PythonChunks)
+    chunked = [] if python else [s for s in sinks if hasattr(s, "samples")]
+    others = [s for s in sinks if s not in chunked]
     k0 = 0
     while True:
         k1 = min(k0 + n_chunk, n_samples)
-        outcome, k, code = loop.run(k0, k1, buffer, term_buffer)
+        outcome, k, code = chunks.run(k0, k1, buffer, term_buffer)
         filled = (k + 1 if outcome in (RUN_DONE, DIVERGED) else k) - k0
         if rows is not None:
             rows[k0:k0 + filled] = buffer[:filled]
-            for j, name in enumerate(names):
-                arr = terms.get(name)
-                if arr is None:
-                    arr = terms[name] = np.full(n_samples, np.nan)
-                arr[k0:k0 + filled] = term_buffer[:filled, j]
+            if python:
+                _record_term_dicts(terms, chunks.term_dicts[:filled], k0, n_samples)
+            else:
+                for j, name in enumerate(chunks.controller.term_names):
+                    arr = terms.get(name)
+                    if arr is None:
+                        arr = terms[name] = np.full(n_samples, np.nan)
+                    arr[k0:k0 + filled] = term_buffer[:filled, j]
         with _interrupts_deferred():     # a sink is never left inside a half-written chunk
             for sink in chunked:
-                sink.samples(k0, buffer[:filled], term_buffer[:filled], terms_of)
+                sink.samples(k0, columns[:filled], term_buffer[:filled], chunks.terms_of)
             if others:
                 for i in range(filled):
-                    values = dict(zip(CHANNELS, buffer[i].tolist()))
-                    step_terms = terms_of(term_buffer[i])
+                    values = dict(zip(CHANNELS, columns[i].tolist()))
+                    step_terms = (chunks.term_dicts[i] if python
+                                  else chunks.terms_of(term_buffer[i]))
                     for sink in others:
                         sink.sample(k0 + i, values, step_terms)
         if outcome == RUN_DONE:
@@ -404,11 +317,22 @@ def _run_compiled(loop: CompiledLoop, n_samples: int, period: float, sinks, rig:
         if outcome == DIVERGED:
             raise rig.divergence(t + period, code)
         if outcome == BAD_COMMAND:
-            valve = float(buffer[k - k0, COLUMN["valve_command"]])
+            valve = float(columns[k - k0, COLUMN["valve_command"]])
             raise SimulationDiverged(t, f"non-finite valve command {valve!r} from controller "
-                                     f"'{loop.controller.name}'", rig.state())
+                                     f"'{chunks.controller.name}'", rig.state())
         if outcome == BAD_FORCE:
             from bbw_mj.feel.solver import check_step_inputs
-            check_step_inputs(float(buffer[k - k0, COLUMN["pad_force_measured"]]), period)
+            check_step_inputs(float(columns[k - k0, COLUMN["pad_force_measured"]]), period)
             raise SimulationDiverged(t, "non-finite measured pad force", rig.state())
         k0 = k
+
+
+def _record_term_dicts(terms: dict, dicts: list, k0: int, n_samples: int) -> None:
+    """A Python controller's terms of samples k0, k0 + 1, … into ``terms`` (an array per
+    name, NaN where a sample did not name it)."""
+    for i, step_terms in enumerate(dicts):
+        for name, value in step_terms.items():
+            arr = terms.get(name)
+            if arr is None:
+                arr = terms[name] = np.full(n_samples, np.nan)
+            arr[k0 + i] = value
