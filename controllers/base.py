@@ -9,10 +9,11 @@ Two ways to write one (docs/control.md, "Compiled and Python controllers"):
 * any class with the :class:`Controller` attributes and methods, in Python: the
   loop runs it sample by sample in Python;
 * a subclass of :class:`CompiledController` that names two compiled functions of
-  the built-ins' signature (:data:`RESET_SIGNATURE`, :data:`UPDATE_SIGNATURE`) and
-  holds their ``params`` and ``state`` arrays: the compiled loop
-  (:mod:`bbw_mj.loop.compiled`) calls them with no Python per sample, and its own
-  ``reset``/``update`` call the same functions when it runs in the Python loop.
+  the signature (:data:`RESET_SIGNATURE`, :data:`UPDATE_SIGNATURE`) and holds their
+  ``params`` and ``state`` arrays: the compiled loop (:mod:`bbw_mj.loop.compiled`)
+  calls them through function-typed arguments with no Python per sample, and its own
+  ``reset``/``update`` call the same functions when it runs in the Python loop.  Every
+  built-in controller is one; the loop knows no controller but through this protocol.
 """
 
 from __future__ import annotations
@@ -138,8 +139,10 @@ class ControllerSignatureError(BbwError, TypeError):
 class CompiledController:
     """Base of a controller whose law is two compiled functions; the compiled loop runs it.
 
-    A subclass sets the class attributes ``name``, ``term_names`` (the logged names
-    of ``out``'s slots) and ``compiled_reset`` / ``compiled_update``: functions
+    The built-ins (feedback linearization, its adaptive form, PI, state feedback, the
+    open-loop player) are subclasses.  A subclass sets the class attributes ``name``,
+    ``term_names`` (the logged names of ``out``'s slots) and ``compiled_reset`` /
+    ``compiled_update``: functions
     decorated with :func:`controller_jit` (or :func:`bbw_mj.jit.jit`) of
     :data:`RESET_SIGNATURE` and
     :data:`UPDATE_SIGNATURE` (the built-in controllers' signature), and calls

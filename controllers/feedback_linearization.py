@@ -80,8 +80,7 @@ from bbw_mj.physics.kinematics import (
     kin_piston_position,
     mass_slopes,
 )
-from bbw_mj.signals import Command, Measurement, Reference
-from bbw_mj.controllers.base import reset_compiled, saturate_compiled, update_compiled
+from bbw_mj.controllers.base import CompiledController, saturate_compiled
 
 
 @dataclass(frozen=True)
@@ -365,33 +364,34 @@ def fl_params(model: Testbed, period: float, config: FeedbackLinearizationConfig
     return p
 
 
-class FeedbackLinearizingController:
+class FeedbackLinearizingController(CompiledController):
     """Eqs. (8)–(18) with the errata corrected; holds its own testbed model.
 
-    The per-sample work is :func:`fl_reset` / :func:`fl_update` on ``params``
-    (:func:`fl_params`) and ``state``; ``force_filter`` keeps its state inside
-    ``state`` (a view), so its ``value``/``derivative`` are the controller's.
+    A :class:`~bbw_mj.controllers.base.CompiledController` of :func:`fl_reset` /
+    :func:`fl_update` on ``params`` (:func:`fl_params`) and ``state``;
+    ``force_filter`` keeps its state inside ``state`` (a view), so its
+    ``value``/``derivative`` are the controller's.
     """
 
     name = "feedback-linearization"
     term_names = TERMS   #: names of the update's ``out`` slots (the logged terms)
+    compiled_reset = fl_reset
+    compiled_update = fl_update
 
     def __init__(self, model: Testbed, period: float,
                  config: FeedbackLinearizationConfig | None = None):
-        self.model = model
-        self.period = float(period)
-        self.config = config or FeedbackLinearizationConfig()
-        if not self.period > 0:
+        period = float(period)
+        config = config or FeedbackLinearizationConfig()
+        if not period > 0:
             raise ParameterError("period", period, "> 0 s")
         # Mass behind the strain gauge: the pad's share of I_pedal is outboard of it.
         kin = LeverKinematics.from_testbed(model)
         self.kin = dataclasses.replace(
             kin, I_pedal=model.inertia.I_pedal - model.inertia.pad_mass * model.geometry.r2 ** 2)
-        self.force_filter = DerivativeFilter(self.config.force_filter_hz, self.period)
-        self.params = fl_params(model, self.period, self.config, self.kin, self.force_filter)
-        self.state = np.zeros(N_STATE)
+        self.force_filter = DerivativeFilter(config.force_filter_hz, period)
+        super().__init__(period, fl_params(model, period, config, self.kin, self.force_filter),
+                         np.zeros(N_STATE), model=model, config=config)
         self.force_filter.state_array = self.state[S_FORCE_FILTER:S_FORCE_FILTER + 3]
-        self._out = np.zeros(len(TERMS))
 
     # -- model pieces ---------------------------------------------------------
     def mass_terms(self, phi: float) -> tuple[float, float, float]:
@@ -417,14 +417,6 @@ class FeedbackLinearizingController:
                                   1.0, 1.0)
         # Logged names (docs/logs.md): lower case, as ros2msg field names must be.
         return U, N, int(branch), dict(zip(TERMS[:T_VALVE_GAIN + 1], out.tolist()))
-
-    # -- protocol -------------------------------------------------------------
-    def reset(self, meas: Measurement, ref: Reference) -> None:
-        reset_compiled(fl_reset, self.params, self.state, meas, ref)
-
-    def update(self, meas: Measurement, ref: Reference) -> Command:
-        valve, U = update_compiled(fl_update, self.params, self.state, self._out, meas, ref)
-        return Command(valve, U, self.terms_of(self._out))
 
     @staticmethod
     def terms_of(out) -> dict:

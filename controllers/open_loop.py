@@ -34,7 +34,7 @@ import numpy as np
 from bbw_mj.errors import ParameterError
 from bbw_mj.jit import jit
 from bbw_mj.signals import Command, Measurement, Reference
-from bbw_mj.controllers.base import saturate, saturate_compiled
+from bbw_mj.controllers.base import CompiledController, saturate, saturate_compiled
 
 __all__ = ["StepProgram", "ChirpProgram", "SampledProgram", "OpenLoopValve", "as_program",
            "program_value", "open_loop_update", "open_loop_reset", "chirp_phase"]
@@ -268,33 +268,34 @@ def as_program(program):
     return SampledProgram(tuple(seq))
 
 
-class OpenLoopValve:
-    """Plays a valve program: U(t_k) saturated to [−1, 1], held for one period."""
+class OpenLoopValve(CompiledController):
+    """Plays a valve program: U(t_k) saturated to [−1, 1], held for one period.
+
+    For a built-in program, a :class:`~bbw_mj.controllers.base.CompiledController` of
+    :func:`open_loop_reset` / :func:`open_loop_update` (the compiled player); a program
+    of your own (any object with ``value(t, period)``) runs in Python (``params`` None).
+    """
 
     name = "open-loop"
     term_names = TERMS   #: names of the update's ``out`` slots (the logged terms)
-    config = None    #: the program is the configuration (logged as the controller's terms)
+    compiled_reset = open_loop_reset
+    compiled_update = open_loop_update
 
     def __init__(self, period: float, program):
-        self.period = float(period)
-        if not self.period > 0:
+        period = float(period)
+        if not period > 0:
             raise ParameterError("period", period, "> 0 s")
         self.program = as_program(program)
-        self.model = None
-        #: The compiled player's params (the program's with the period) for a built-in
-        #: program, else None (a program of your own: its ``value`` runs in Python).
-        self.params = None
-        if isinstance(self.program, (StepProgram, ChirpProgram, SampledProgram)):
-            self.params = self.program.params.copy()
-            self.params[P_PERIOD] = self.period
-        self.state = np.zeros(N_STATE)
-        self._out = np.zeros(len(TERMS))
         self._k = 0
-
-    @staticmethod
-    def terms_of(out) -> dict:
-        """The named terms of one compiled update from its ``out`` array."""
-        return {"program_time": float(out[0])}
+        if isinstance(self.program, (StepProgram, ChirpProgram, SampledProgram)):
+            params = self.program.params.copy()
+            params[P_PERIOD] = period
+            super().__init__(period, params, np.zeros(N_STATE))
+        else:
+            super().__init__(period, np.zeros(0), np.zeros(N_STATE))
+            #: The compiled player's params (the program's with the period) for a built-in
+            #: program, else None (a program of your own: its ``value`` runs in Python).
+            self.params = None
 
     def value(self, t: float) -> float:
         """The program's (unsaturated) U at time t, s."""
@@ -303,14 +304,11 @@ class OpenLoopValve:
     def reset(self, meas: Measurement, ref: Reference) -> None:
         self._k = 0
         if self.params is not None:
-            open_loop_reset(self.params, self.state, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+            super().reset(meas, ref)
 
     def update(self, meas: Measurement, ref: Reference) -> Command:
         if self.params is not None:
-            out = self._out
-            valve, u = open_loop_update(self.params, self.state, out, 0.0, 0.0, 0.0, 0.0, 0.0,
-                                        0.0, 0.0, 0.0, 0.0)
-            return Command(valve, u, self.terms_of(out))
+            return super().update(meas, ref)
         t = self._k * self.period
         self._k += 1
         u = self.value(t)

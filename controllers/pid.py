@@ -33,8 +33,7 @@ from bbw_mj.physics.filters import (
     state_variable_filter_step,
 )
 from bbw_mj.physics.kinematics import LeverKinematics, kin_piston_position
-from bbw_mj.signals import Command, Measurement, Reference
-from bbw_mj.controllers.base import reset_compiled, saturate_compiled, update_compiled
+from bbw_mj.controllers.base import CompiledController, saturate_compiled
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:      # the tuning (scipy.signal, scipy.optimize) is imported when a PI is built
@@ -120,46 +119,35 @@ def pid_params(period: float, gains: PidGains, config: PidConfig, kin: LeverKine
 
 
 # -- the controller -------------------------------------------------------------------
-class PidController:
+class PidController(CompiledController):
     """PI(D) on the piston position with velocity feed-forward; own testbed model.
 
     Sees only measurements: s_k = s_k(φ_measured) by the exact kinematics, ṡ_k
     from a 2nd-order state-variable filter of it.  Gains from :func:`tune_pid`
-    on ``model`` unless ``gains`` are given.
+    on ``model`` unless ``gains`` are given.  A
+    :class:`~bbw_mj.controllers.base.CompiledController` of :func:`pid_reset` /
+    :func:`pid_update`.
     """
 
     name = "pid"
     term_names = TERMS   #: names of the update's ``out`` slots (the logged terms)
+    compiled_reset = pid_reset
+    compiled_update = pid_update
 
     def __init__(self, model: Testbed, period: float, config: PidConfig | None = None,
                  gains: PidGains | None = None):
-        self.model = model
-        self.period = float(period)
-        if not self.period > 0:
+        period = float(period)
+        if not period > 0:
             raise ParameterError("period", period, "> 0 s")
         from bbw_mj.controllers.pid_tuning import PidConfig, tune_pid
-        self.config = config or PidConfig()
-        self.tuning = None if gains is not None else tune_pid(model, self.period, self.config)
+        config = config or PidConfig()
+        self.tuning = None if gains is not None else tune_pid(model, period, config)
         self.gains = gains if gains is not None else self.tuning.gains
         self.kin = LeverKinematics.from_testbed(model)
-        self.velocity_filter = StateVariableFilter(2, self.gains.velocity_filter_hz, self.period,
+        self.velocity_filter = StateVariableFilter(2, self.gains.velocity_filter_hz, period,
                                                    kind="critical")
-        self.params = pid_params(self.period, self.gains, self.config, self.kin,
-                                 self.velocity_filter)
-        self.state = np.zeros(N_STATE)
+        super().__init__(period, pid_params(period, self.gains, config, self.kin,
+                                            self.velocity_filter),
+                         np.zeros(N_STATE), model=model, config=config)
         # The filter's state lives in the controller's (a view): one state per run.
         self.velocity_filter.state_array = self.state[S_FILTER:S_FILTER + _FILTER_STATE]
-        self._out = np.zeros(len(TERMS))
-
-    def reset(self, meas: Measurement, ref: Reference) -> None:
-        reset_compiled(pid_reset, self.params, self.state, meas, ref)
-
-    def update(self, meas: Measurement, ref: Reference) -> Command:
-        valve, U = update_compiled(pid_update, self.params, self.state, self._out, meas, ref)
-        return Command(valve, U, self.terms_of(self._out))
-
-    @staticmethod
-    def terms_of(out) -> dict:
-        """The named terms of one update from its ``out`` array (:data:`TERMS` order)."""
-        return dict(zip(TERMS, out.tolist()))
-

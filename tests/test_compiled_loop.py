@@ -101,17 +101,38 @@ def test_divergences_are_reported_alike(reference_testbed, profile):
 def test_a_controller_without_compiled_form_runs_in_python(reference_testbed, profile):
     from bbw_mj.controllers.feedback_linearization import FeedbackLinearizingController
 
-    class Mine(FeedbackLinearizingController):       # a user's controller: Python only
+    class Mine:                                       # a user's controller: Python only
+        """The protocol in Python, delegating the law to the built-in."""
+
+        name = "mine"
+
+        def __init__(self, model, period):
+            self._law = FeedbackLinearizingController(model, period)
+            self.period, self.model, self.config = period, model, None
+
+        def reset(self, meas, ref):
+            self._law.reset(meas, ref)
+
+        def update(self, meas, ref):
+            return self._law.update(meas, ref)
+
+    class Overriding(FeedbackLinearizingController):  # its Python update is what it means
+        def update(self, meas, ref):
+            return super().update(meas, ref)
+
+    class Same(FeedbackLinearizingController):         # nothing overridden: compiled
         pass
 
     spec = RunSpec.for_setting(reference_testbed, profile, BUILTIN["fast-apply"],
                                controller="feedback-linearization")
-    a = simulate(spec.testbed, spec.feel, spec.scenario, Mine(reference_testbed, 1e-4),
-                 duration=0.03)
     b = simulate(spec.testbed, spec.feel, spec.scenario, spec.build_controller(), duration=0.03)
-    assert a.info["compiled"] is False and b.info["compiled"] is True
-    for name in CHANNELS:
-        assert np.array_equal(a.channels[name], b.channels[name]), name
+    assert b.info["compiled"] is True
+    for ctl, compiled in ((Mine, False), (Overriding, False), (Same, True)):
+        a = simulate(spec.testbed, spec.feel, spec.scenario, ctl(reference_testbed, 1e-4),
+                     duration=0.03)
+        assert a.info["compiled"] is compiled, ctl
+        for name in CHANNELS:
+            assert np.array_equal(a.channels[name], b.channels[name]), name
 
 
 def test_ctrl_c_inside_a_sink_waits_for_the_end_of_its_chunk(reference_testbed, profile):
