@@ -161,14 +161,15 @@ def test_compiled_metrics_of_a_run_bit_for_bit(reference_testbed):
 def test_metrics_state_layout():
     from bbw_mj.loop import metrics as M
     state = M.metrics_state()
-    assert state.shape == (M.N_STATE,) and state[M.P1_MIN] == np.inf
-    assert state[M.TRAVEL_MAX] == -np.inf and state[M.N] == 0.0
+    assert state.dtype == M.METRICS_STATE and state.shape == (1,)
+    assert state["p1_min"][0] == np.inf and state["travel_max"][0] == -np.inf
+    assert state["samples"][0] == 0.0
     M.metrics_sample(state, 0.5, -2e-4, 0.01, 0.0, 0.3, 1.5, 1e5, 2e5, 10.0, 1e-6, -3e-6,
                      0.02, 0.004, 50.0, 1e-9)
-    assert (state[M.N], state[M.PEAK_E], state[M.T_PEAK], state[M.N_SAT],
-            state[M.PEAK_Q]) == (1.0, 2e-4, 0.5, 1.0, 3e-6)
+    assert (state["samples"][0], state["peak_error"][0], state["time_of_peak_error"][0],
+            state["saturated_samples"][0], state["peak_flow"][0]) == (1.0, 2e-4, 0.5, 1.0, 3e-6)
     params = M.metrics_params(load_feel_profile("conventional"))
-    assert params[M.TRAVEL_LIMIT] == load_feel_profile("conventional").s_max
+    assert params["travel_limit"][0] == load_feel_profile("conventional").s_max
     assert M.feel_sample(params, state, 0.0, 0.0, 0.0)[0] == 0.0    # nothing due yet
     sign, s, speed, force = M.feel_sample(params, state, 1e-4, 1e-6, 5.0)
     assert (sign, s, speed, force) == (1.0, 0.0, 1e-6 / 1e-4, 0.0)
@@ -193,6 +194,6 @@ def test_compiled_feel_law_is_the_profiles_to_rounding(feel):
                               ch["pad_force_measured"][k])
     sink.finish("ok")
     M.metrics_feel_finish(params, fp, state)
-    assert state[M.RES_N] == sink.state[M.RES_N] > 2000
-    for slot in (M.RES_SUM2, M.RES_PEAK):
-        assert state[slot] == pytest.approx(sink.state[slot], rel=1e-12)
+    assert state["residual_samples"][0] == sink.state["residual_samples"][0] > 2000
+    for name in ("residual_sum2", "residual_peak"):
+        assert state[name][0] == pytest.approx(sink.state[name][0], rel=1e-12)

@@ -5,8 +5,8 @@ constant memory), so a long run needs no arrays; :func:`compute_metrics` and
 :func:`metrics_from_channels` feed a finished result's or a log's arrays through
 the same code; :func:`feel_force_residual` is eq. (1)'s residual per sample.
 
-The per-sample accumulators are compiled (:mod:`bbw_mj.jit`) on one float64
-state array per run (:func:`metrics_state`, slots below): :func:`metrics_sample`
+The per-sample accumulators are compiled (:mod:`bbw_mj.jit`) on one state record
+per run (:data:`METRICS_STATE`, :func:`metrics_state`): :func:`metrics_sample`
 (peaks, ranges, sums of squares in sample order, saturation count) and, for
 eq. (1)'s residual, :func:`feel_sample` / :func:`feel_finish` (the pad speed by
 differences over a two-sample history, the point due) and :func:`feel_residual`.
@@ -36,56 +36,42 @@ SAMPLE_CHANNELS = ("time", "tracking_error", "pedal_travel", "travel_feel", "val
                    "pad_force_measured")
 
 
-# state slots of the online metrics (one float64 array per run, :func:`metrics_state`)
-N = 0              #: samples seen
-PEAK_E = 1         #: m, max |tracking error|
-T_PEAK = 2         #: s, time of that peak (first one)
-SUM_E2 = 3         #: m², Σ e² in sample order
-PEAK_TE = 4        #: m, max |pad travel − feel travel|
-SUM_TE2 = 5        #: m², Σ of its square
-PEAK_U = 6         #: 1, max |U|
-N_SAT = 7          #: samples with |U_unsaturated| >= SATURATION
-P1_MIN = 8         #: Pa
-P1_MAX = 9
-P2_MIN = 10
-P2_MAX = 11
-PEAK_F = 12        #: N, max |piston force|
-PEAK_Q = 13        #: m³/s, max |q1|, |q2|
-PEAK_V = 14        #: m/s, max |piston speed|
-S_MIN = 15         #: m, piston stroke range
-S_MAX = 16
-TRAVEL_MAX = 17    #: m, max pad travel
-PAD_MAX = 18       #: N, max pad force
-GAP_MAX = 19       #: m, max loop-closure gap
-RES_N = 20         #: samples where eq. (1)'s residual was evaluated
-RES_SUM2 = 21      #: N², Σ residual² in sample order
-RES_PEAK = 22      #: N, max |residual|
-HIST_N = 23        #: samples in the residual's history (0, 1 or 2)
-H0_T = 24          #: the older one: time s, pad travel m, measured pad force N
-H0_S = 25
-H0_F = 26
-H1_T = 27          #: the newer one
-H1_S = 28
-H1_F = 29
-N_STATE = 30
-
-# params slots of the residual (:func:`metrics_params`)
-TRAVEL_LIMIT = 0   #: m, s_max of the feel profile (travel clipped to [0, s_max])
-N_PARAMS = 1
+#: The online metrics' state (one record per run, :func:`metrics_state`; SI): samples
+#: seen; max |tracking error| m and the time of its first occurrence s; Σ e² m² in
+#: sample order; max |pad travel − feel travel| m and Σ of its square; max |U|;
+#: samples with |U_unsaturated| >= SATURATION; the pressures' ranges Pa; max |piston
+#: force| N, max |q1|, |q2| m³/s, max |piston speed| m/s; the piston's stroke range m;
+#: max pad travel m, max pad force N, max loop-closure gap m; eq. (1)'s residual:
+#: samples evaluated, Σ residual² N² in sample order, max |residual| N; the residual's
+#: history: samples held (0, 1 or 2), the older (h0) and newer (h1) sample's time s,
+#: pad travel m and measured pad force N.
+METRICS_STATE = np.dtype([(name, np.float64) for name in (
+    "samples", "peak_error", "time_of_peak_error", "sum_error2", "peak_travel_error",
+    "sum_travel_error2", "peak_valve", "saturated_samples", "p1_min", "p1_max", "p2_min",
+    "p2_max", "peak_force", "peak_flow", "peak_speed", "stroke_min", "stroke_max",
+    "travel_max", "pad_force_max", "gap_max", "residual_samples", "residual_sum2",
+    "residual_peak", "history_samples", "h0_time", "h0_travel", "h0_force", "h1_time",
+    "h1_travel", "h1_force")])
+#: The residual's params (one record, :func:`metrics_params`): s_max of the feel
+#: profile, m (travel clipped to [0, s_max]).
+METRICS_PARAMS = np.dtype([("travel_limit", np.float64)])
 
 
 def metrics_state() -> np.ndarray:
-    """A fresh state array of the online metrics (no sample seen)."""
-    a = np.zeros(N_STATE)
-    a[[P1_MIN, P2_MIN, S_MIN]] = math.inf
-    a[[P1_MAX, P2_MAX, S_MAX, TRAVEL_MAX, PAD_MAX]] = -math.inf
+    """A fresh state of the online metrics (a 1-record array of :data:`METRICS_STATE`)."""
+    a = np.zeros(1, METRICS_STATE)
+    for name in ("p1_min", "p2_min", "stroke_min"):
+        a[name] = math.inf
+    for name in ("p1_max", "p2_max", "stroke_max", "travel_max", "pad_force_max"):
+        a[name] = -math.inf
     return a
 
 
 def metrics_params(profile) -> np.ndarray:
-    """The read-only params array of :func:`feel_sample` for a feel profile (or None)."""
-    p = np.zeros(N_PARAMS)
-    p[TRAVEL_LIMIT] = float(profile.s_max) if profile is not None else 0.0
+    """The read-only params of :func:`feel_sample` for a feel profile (or None): a 1-record
+    array of :data:`METRICS_PARAMS`."""
+    p = np.zeros(1, METRICS_PARAMS)
+    p["travel_limit"] = float(profile.s_max) if profile is not None else 0.0
     p.flags.writeable = False
     return p
 
@@ -99,55 +85,55 @@ def metrics_sample(state, time, tracking_error, pedal_travel, travel_feel, valve
     Peaks and ranges are Python's ``max``/``min`` (a NaN never replaces a value),
     the sums of squares accumulate in sample order.
     """
-    a = state
+    a = state[0]
     e = tracking_error
     ae = abs(e)
-    if ae > a[PEAK_E]:
-        a[PEAK_E] = ae
-        a[T_PEAK] = time
-    a[SUM_E2] += e * e
+    if ae > a.peak_error:
+        a.peak_error = ae
+        a.time_of_peak_error = time
+    a.sum_error2 += e * e
     te = pedal_travel - travel_feel
     x = abs(te)
-    if x > a[PEAK_TE]:
-        a[PEAK_TE] = x
-    a[SUM_TE2] += te * te
+    if x > a.peak_travel_error:
+        a.peak_travel_error = x
+    a.sum_travel_error2 += te * te
     x = abs(valve_command)
-    if x > a[PEAK_U]:
-        a[PEAK_U] = x
+    if x > a.peak_valve:
+        a.peak_valve = x
     if abs(valve_command_unsaturated) >= SATURATION:
-        a[N_SAT] += 1.0
-    if p1 < a[P1_MIN]:
-        a[P1_MIN] = p1
-    if p1 > a[P1_MAX]:
-        a[P1_MAX] = p1
-    if p2 < a[P2_MIN]:
-        a[P2_MIN] = p2
-    if p2 > a[P2_MAX]:
-        a[P2_MAX] = p2
+        a.saturated_samples += 1.0
+    if p1 < a.p1_min:
+        a.p1_min = p1
+    if p1 > a.p1_max:
+        a.p1_max = p1
+    if p2 < a.p2_min:
+        a.p2_min = p2
+    if p2 > a.p2_max:
+        a.p2_max = p2
     x = abs(piston_force)
-    if x > a[PEAK_F]:
-        a[PEAK_F] = x
+    if x > a.peak_force:
+        a.peak_force = x
     x = abs(flow_1)
-    if x > a[PEAK_Q]:
-        a[PEAK_Q] = x
+    if x > a.peak_flow:
+        a.peak_flow = x
     x = abs(flow_2)
-    if x > a[PEAK_Q]:
-        a[PEAK_Q] = x
+    if x > a.peak_flow:
+        a.peak_flow = x
     x = abs(piston_velocity)
-    if x > a[PEAK_V]:
-        a[PEAK_V] = x
+    if x > a.peak_speed:
+        a.peak_speed = x
     s = piston_position
-    if s < a[S_MIN]:
-        a[S_MIN] = s
-    if s > a[S_MAX]:
-        a[S_MAX] = s
-    if pedal_travel > a[TRAVEL_MAX]:
-        a[TRAVEL_MAX] = pedal_travel
-    if pad_force > a[PAD_MAX]:
-        a[PAD_MAX] = pad_force
-    if loop_gap > a[GAP_MAX]:
-        a[GAP_MAX] = loop_gap
-    a[N] += 1.0
+    if s < a.stroke_min:
+        a.stroke_min = s
+    if s > a.stroke_max:
+        a.stroke_max = s
+    if pedal_travel > a.travel_max:
+        a.travel_max = pedal_travel
+    if pad_force > a.pad_force_max:
+        a.pad_force_max = pad_force
+    if loop_gap > a.gap_max:
+        a.gap_max = loop_gap
+    a.samples += 1.0
 
 
 @jit
@@ -162,8 +148,8 @@ def _residual_point(params, s, force, speed):
         return 0.0, s, speed, force
     if 0.0 > s:
         s = 0.0
-    if params[TRAVEL_LIMIT] < s:
-        s = params[TRAVEL_LIMIT]
+    if params[0].travel_limit < s:
+        s = params[0].travel_limit
     return sign, s, speed, force
 
 
@@ -176,56 +162,56 @@ def feel_sample(params, state, time, pedal_travel, pad_force_measured):
     sample, each later one a sample late.  Returns (sign, s, ṡ, F) as
     :func:`_residual_point` (sign 0: nothing due).
     """
-    a = state
-    n = a[HIST_N]
+    a = state[0]
+    n = a.history_samples
     if n == 0.0:
-        a[H0_T] = time
-        a[H0_S] = pedal_travel
-        a[H0_F] = pad_force_measured
-        a[HIST_N] = 1.0
+        a.h0_time = time
+        a.h0_travel = pedal_travel
+        a.h0_force = pad_force_measured
+        a.history_samples = 1.0
         return 0.0, 0.0, 0.0, 0.0
     if n == 1.0:                 # first sample: one-sided difference
-        a[H1_T] = time
-        a[H1_S] = pedal_travel
-        a[H1_F] = pad_force_measured
-        a[HIST_N] = 2.0
-        speed = (a[H1_S] - a[H0_S]) / (a[H1_T] - a[H0_T])
-        return _residual_point(params, a[H0_S], a[H0_F], speed)
-    speed = (pedal_travel - a[H0_S]) / (time - a[H0_T])   # interior: central difference
-    t1, s1, f1 = a[H1_T], a[H1_S], a[H1_F]
-    a[H0_T] = t1
-    a[H0_S] = s1
-    a[H0_F] = f1
-    a[H1_T] = time
-    a[H1_S] = pedal_travel
-    a[H1_F] = pad_force_measured
+        a.h1_time = time
+        a.h1_travel = pedal_travel
+        a.h1_force = pad_force_measured
+        a.history_samples = 2.0
+        speed = (a.h1_travel - a.h0_travel) / (a.h1_time - a.h0_time)
+        return _residual_point(params, a.h0_travel, a.h0_force, speed)
+    speed = (pedal_travel - a.h0_travel) / (time - a.h0_time)   # interior: central difference
+    t1, s1, f1 = a.h1_time, a.h1_travel, a.h1_force
+    a.h0_time = t1
+    a.h0_travel = s1
+    a.h0_force = f1
+    a.h1_time = time
+    a.h1_travel = pedal_travel
+    a.h1_force = pad_force_measured
     return _residual_point(params, s1, f1, speed)
 
 
 @jit
 def feel_finish(params, state):
     """The last point of the residual (one-sided difference), once; as :func:`feel_sample`."""
-    a = state
-    if a[HIST_N] != 2.0:
+    a = state[0]
+    if a.history_samples != 2.0:
         return 0.0, 0.0, 0.0, 0.0
-    speed = (a[H1_S] - a[H0_S]) / (a[H1_T] - a[H0_T])
-    t1, s1, f1 = a[H1_T], a[H1_S], a[H1_F]
-    a[H0_T] = t1
-    a[H0_S] = s1
-    a[H0_F] = f1
-    a[HIST_N] = 1.0
+    speed = (a.h1_travel - a.h0_travel) / (a.h1_time - a.h0_time)
+    t1, s1, f1 = a.h1_time, a.h1_travel, a.h1_force
+    a.h0_time = t1
+    a.h0_travel = s1
+    a.h0_force = f1
+    a.history_samples = 1.0
     return _residual_point(params, s1, f1, speed)
 
 
 @jit
 def feel_residual(state, residual):
     """Add one residual F − [f(s) ± F_c(s) + d(s)·ṡ] (N) to the metrics ``state``."""
-    a = state
-    a[RES_N] += 1.0
-    a[RES_SUM2] += residual * residual
+    a = state[0]
+    a.residual_samples += 1.0
+    a.residual_sum2 += residual * residual
     x = abs(residual)
-    if x > a[RES_PEAK]:
-        a[RES_PEAK] = x
+    if x > a.residual_peak:
+        a.residual_peak = x
 
 
 @jit
@@ -278,7 +264,7 @@ class MetricsSink:
     @property
     def n(self) -> int:
         """Samples seen."""
-        return int(self.state[N])
+        return int(self.state["samples"][0])
 
     def start(self, info: dict) -> None:
         self.period = info["control_period"]
@@ -298,28 +284,30 @@ class MetricsSink:
             metrics_feel_finish(self.params, self.feel, self.state)
 
     def metrics(self, warnings: dict | None = None, cavitation_steps: int = 0) -> dict[str, float]:
-        a = [float(x) for x in self.state]
-        n = max(a[N], 1.0)
+        a = {name: float(self.state[name][0]) for name in METRICS_STATE.names}
+        n = max(a["samples"], 1.0)
         m = {
-            "peak_piston_error_m": a[PEAK_E], "rms_piston_error_m": math.sqrt(a[SUM_E2] / n),
-            "time_of_peak_error_s": a[T_PEAK],
-            "peak_travel_error_m": a[PEAK_TE], "rms_travel_error_m": math.sqrt(a[SUM_TE2] / n),
-            "peak_valve_command": a[PEAK_U],
-            "saturation_time_s": a[N_SAT] * (self.period or 0.0),
-            "p1_min_Pa": a[P1_MIN], "p1_max_Pa": a[P1_MAX],
-            "p2_min_Pa": a[P2_MIN], "p2_max_Pa": a[P2_MAX],
-            "peak_piston_force_N": a[PEAK_F], "peak_flow_m3ps": a[PEAK_Q],
-            "peak_piston_speed_mps": a[PEAK_V],
-            "stroke_min_m": a[S_MIN], "stroke_max_m": a[S_MAX],
-            "peak_travel_m": a[TRAVEL_MAX], "peak_pad_force_N": a[PAD_MAX],
-            "max_loop_gap_m": a[GAP_MAX],
+            "peak_piston_error_m": a["peak_error"],
+            "rms_piston_error_m": math.sqrt(a["sum_error2"] / n),
+            "time_of_peak_error_s": a["time_of_peak_error"],
+            "peak_travel_error_m": a["peak_travel_error"],
+            "rms_travel_error_m": math.sqrt(a["sum_travel_error2"] / n),
+            "peak_valve_command": a["peak_valve"],
+            "saturation_time_s": a["saturated_samples"] * (self.period or 0.0),
+            "p1_min_Pa": a["p1_min"], "p1_max_Pa": a["p1_max"],
+            "p2_min_Pa": a["p2_min"], "p2_max_Pa": a["p2_max"],
+            "peak_piston_force_N": a["peak_force"], "peak_flow_m3ps": a["peak_flow"],
+            "peak_piston_speed_mps": a["peak_speed"],
+            "stroke_min_m": a["stroke_min"], "stroke_max_m": a["stroke_max"],
+            "peak_travel_m": a["travel_max"], "peak_pad_force_N": a["pad_force_max"],
+            "max_loop_gap_m": a["gap_max"],
             "cavitation_steps": float(cavitation_steps),
             "mujoco_warnings": float(sum((warnings or {}).values())),
         }
         if self.profile is not None:
-            k = a[RES_N]
-            m["feel_force_residual_rms_N"] = math.sqrt(a[RES_SUM2] / k) if k else 0.0
-            m["feel_force_residual_peak_N"] = a[RES_PEAK]
+            k = a["residual_samples"]
+            m["feel_force_residual_rms_N"] = math.sqrt(a["residual_sum2"] / k) if k else 0.0
+            m["feel_force_residual_peak_N"] = a["residual_peak"]
         return {key: float(val) for key, val in m.items()}
 
 
