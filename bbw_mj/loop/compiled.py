@@ -43,7 +43,7 @@ from numba.core import types
 from bbw_mj.feel.reference import reference_step
 from bbw_mj.feel.solver import PHASE_NAMES
 from bbw_mj.jit import jit, mark_compiled
-from bbw_mj.loop.channels import ROW, write_row
+from bbw_mj.loop.channels import write_row
 from bbw_mj.loop.metrics import metrics_feel_sample, metrics_sample
 from bbw_mj.params.scenarios import scenario_force
 from bbw_mj.rig.accessor import STATE_OK, gap_between, push_pad
@@ -388,5 +388,5 @@ def chunks_of(run: LoopRun, controller, compiled: bool):
     return PythonChunks(run, controller)
 
 
-__all__ = ["LOOP_PARAMS", "SAMPLE", "ROW", "sample_in", "sample_out", "run_samples", "LoopRun",
+__all__ = ["LOOP_PARAMS", "SAMPLE", "sample_in", "sample_out", "run_samples", "LoopRun",
            "CompiledChunks", "PythonChunks", "chunks_of"]
