@@ -27,7 +27,7 @@ from numba.core.dispatcher import Dispatcher
 from numba.core.errors import NumbaError
 
 from bbw_mj.errors import BbwError, ParameterError
-from bbw_mj.jit import PACKAGE_LOCATORS, CacheImpl, InTreeCacheLocator, jit, sources_stamp
+from bbw_mj.jit import controller_jit, jit  # noqa: F401  (controller_jit: users' import)
 from bbw_mj.signals import Command, Measurement, Reference
 
 
@@ -89,46 +89,6 @@ _EXPECTED = {
                        "-> (U_saturated, U)",
 }
 _ANSI = re.compile(r"\x1b\[[0-9;]*m")
-
-
-def controller_jit(fn):
-    """``fn`` compiled as :func:`bbw_mj.jit.jit` does, for a compiled controller's law
-    written outside the package: its cache on disk is stamped by its own file and by
-    the package's sources (numba's own stamp is the file's alone, so a law that inlines
-    a package function, e.g. the kinematics, would keep a stale copy of it)."""
-    fn._bbw_controller_law = True
-    return jit(fn)
-
-
-class _ControllerLawCacheLocator(InTreeCacheLocator):
-    """numba's in-tree cache of a :func:`controller_jit` function: file and package stamp,
-    one index per module name (numba rebuilds a cached function's globals by importing
-    its module by name: a file run as a script, ``__main__``, and imported elsewhere
-    must not share entries)."""
-
-    _package: str | None = None
-
-    def __init__(self, py_func, py_file):
-        super().__init__(py_func, py_file)
-        self._module = py_func.__module__
-
-    def get_disambiguator(self):
-        return f"{super().get_disambiguator()}-{self._module}"
-
-    @classmethod
-    def from_function(cls, py_func, py_file):
-        if not getattr(py_func, "_bbw_controller_law", False):
-            return None
-        return super().from_function(py_func, py_file)
-
-    def get_source_stamp(self):
-        if _ControllerLawCacheLocator._package is None:
-            _ControllerLawCacheLocator._package = sources_stamp()
-        return super().get_source_stamp(), _ControllerLawCacheLocator._package
-
-
-if _ControllerLawCacheLocator not in CacheImpl._locator_classes:   # after bbw_mj.jit's
-    CacheImpl._locator_classes.insert(len(PACKAGE_LOCATORS), _ControllerLawCacheLocator)
 
 
 class ControllerSignatureError(BbwError, TypeError):

@@ -23,13 +23,14 @@ from test_compiled_loop import _assert_same, _both
 
 from bbw_mj import RunSpec
 from bbw_mj.errors import ParameterError
-from bbw_mj.jit import jit, sources_stamp
+from bbw_mj.jit import cache_dir, jit, law_cache_dir, sources_stamp
 from bbw_mj.loop.channels import CHANNELS
 from bbw_mj.loop.simulate import simulate
 from bbw_mj.params.scenarios import BUILTIN
 from bbw_mj.physics.kinematics import LeverKinematics, kin_piston_position
 from bbw_mj.signals import Command
-from bbw_mj.controllers.base import CompiledController, ControllerSignatureError, saturate
+from bbw_mj.controllers.base import (UPDATE_SIGNATURE, CompiledController, ControllerSignatureError,
+                                     saturate)
 
 ROOT = Path(__file__).resolve().parents[1]
 EXAMPLE = ROOT / "examples" / "compiled_controller.py"
@@ -230,16 +231,55 @@ for fn in (run_samples, ex.pd_reset, ex.pd_update):
         assert misses == 0 and hits >= 1, (name, misses, hits)
 
 
-def test_the_law_s_cache_is_stamped_by_its_file_and_the_package():
-    """A law inlines package functions (the kinematics): its cache must see their edits."""
-    from numba.core.caching import InTreeCacheLocator
+def test_the_law_s_cache_is_stamped_by_its_file_and_the_package(reference_testbed):
+    """A law inlines package functions (the kinematics): its cache must see their edits.
+    Its cache files are in its own folder of the package's stamp folder (the stamp of
+    the compiled sources), and numba stamps them with the law's file; a plain ``jit``
+    function outside the package is cached by numba alone."""
+    example.PositionPD(reference_testbed, 1e-4, kp=20.0, kff_extend=1.0,
+                       kff_retract=1.0).compiled_functions()
+    folder = law_cache_dir(EXAMPLE, "compiled_controller_example")
+    assert folder.name == "law-compiled_controller_example"
+    assert folder.parent.name == f"bbw_mj-{sources_stamp()[:16]}" == cache_dir().name
+    assert list(folder.rglob("compiled_controller.pd_update-*.nbi"))
+    assert list(folder.rglob("compiled_controller.pd_reset-*.nbi"))
+    _update_dividing.compile(UPDATE_SIGNATURE)
+    assert not list(folder.parent.rglob("*_update_dividing*"))
 
-    locator = example.pd_update._cache._impl.locator          # numba's, for this function
-    assert type(locator).__name__ == "_ControllerLawCacheLocator"
-    own, package = locator.get_source_stamp()
-    assert own == InTreeCacheLocator(example.pd_update.py_func, str(EXAMPLE)).get_source_stamp()
-    assert package == sources_stamp()
-    assert type(_update_dividing._cache._impl.locator) is not type(locator)   # plain jit
+
+def test_a_law_s_edit_recompiles_it_and_module_names_keep_their_entries(tmp_path):
+    """The law's own file is in its stamp (numba's), and a module of another name has its
+    own entries: a copy imported as a second name compiles once, then loads."""
+    law = tmp_path / "law_copy.py"
+    law.write_text(EXAMPLE.read_text())
+    code = f"""
+import importlib.util, sys
+spec = importlib.util.spec_from_file_location(sys.argv[1], {str(law)!r})
+ex = sys.modules[spec.name] = importlib.util.module_from_spec(spec); spec.loader.exec_module(ex)
+from bbw_mj.params.testbed import load_testbed
+reset, update = ex.PositionPD(load_testbed("reference"), 1e-4, kp=20.0, kff_extend=1.0,
+                              kff_retract=1.0).compiled_functions()
+from bbw_mj.jit import law_cache_dir
+folder = law_cache_dir({str(law)!r}, sys.argv[1])
+print(sorted(p.stat().st_mtime_ns for p in folder.rglob("*.nbc")))
+"""
+
+    def written(module: str) -> list[int]:
+        out = subprocess.run([sys.executable, "-c", code, module], capture_output=True,
+                             text=True, cwd=tmp_path, timeout=300, check=False,
+                             env={**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "cache")})
+        assert out.returncode == 0, out.stderr
+        return eval(out.stdout.splitlines()[-1])
+
+    first = written("law_a")
+    assert len(first) == 2                                  # reset and update
+    assert written("law_a") == first                        # loaded, nothing rewritten
+    second = written("law_b")                               # another name: its own entries
+    assert len(second) == 2 and second != first
+    assert written("law_a") == first
+    law.write_text(law.read_text() + "# a comment\n")     # the law's own file changed
+    edited = written("law_a")
+    assert len(edited) == 2 and min(edited) > max(first)    # compiled again
 
 
 def test_the_example_runs_as_a_script():
