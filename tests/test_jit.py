@@ -33,6 +33,9 @@ CACHING = {"jit", "njit", "cfunc", "generated_jit", "vectorize", "guvectorize", 
            "jitclass"}
 #: Package modules that still apply numba's caching decorators directly, with why.
 DIRECT_NUMBA = {
+    # Its callbacks freeze MuJoCo's struct offsets: cached by numba's rule (the file's
+    # hash) they would survive a MuJoCo upgrade; @bbw_mj.jit.cfunc(_SIG) puts them under
+    # the stamp (MuJoCo's version included).
     "bbw_mj.rig.plant_native": "numba.cfunc(_SIG, cache=True): to become bbw_mj.jit.cfunc(_SIG)",
 }
 
@@ -313,6 +316,20 @@ def test_package_functions_are_cached_in_the_stamp_folder(tmp_path):
     assert not list(where.rglob("elsewhere.*"))
     numba_s = Path(os.environ.get("NUMBA_CACHE_DIR") or tmp_path / "__pycache__")
     assert list(numba_s.rglob("elsewhere.f-1.*.nbi"))
+
+
+def test_a_package_c_callback_is_cached_in_the_stamp_folder():
+    """bbw_mj.jit.cfunc: numba.cfunc with the package's cache (here a function compiled
+    as if it were written in rig/plant_native.py, a listed module)."""
+    from numba import types
+    home = jit_module.module_file("bbw_mj.rig.plant_native")
+    namespace: dict = {"__name__": "bbw_mj.rig.plant_native"}
+    exec(compile("def _cfunc_probe_of_test_jit(x):\n    return x * 2.0\n", str(home), "exec"),
+         namespace)
+    probe = jit_module.cfunc(types.float64(types.float64))(namespace["_cfunc_probe_of_test_jit"])
+    assert probe.ctypes(1.5) == 3.0
+    assert list(jit_module.cache_dir().rglob("plant_native._cfunc_probe_of_test_jit-*.nbi"))
+    assert numba.config.CACHE_DIR == os.environ.get("NUMBA_CACHE_DIR", "")
 
 
 def test_old_stamp_folders_are_pruned(tmp_path, monkeypatch, fresh_folders):
