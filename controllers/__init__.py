@@ -1,7 +1,8 @@
 """Controllers of the loop: measurements and a reference in, a valve command out.
 
 The protocol is :class:`bbw_mj.controllers.base.Controller`; :mod:`bbw_mj.controllers.registry`
-names every controller (``make_controller(name, model_testbed, period, **options)``).
+names every controller (``make_controller(spec, model_testbed, period, **options)``;
+``register_controller`` adds one; file, module and plug-in specs are resolved there).
 One module per controller: :mod:`.feedback_linearization` (eqs. 8–18),
 :mod:`.adaptive_feedback_linearization` (the default: that law with online flow-gain
 estimates; its margins in :mod:`.fl_margin`),
@@ -9,8 +10,9 @@ estimates; its margins in :mod:`.fl_margin`),
 Controllers import only bbw_mj's base modules, params, physics and feel.
 """
 
-from bbw_mj.controllers.registry import (CONTROLLERS, FEEDBACK_CONTROLLERS, REGISTRY, controller_entry,
-                                  make_controller)
+from bbw_mj.controllers.registry import (CONTROLLERS, ENTRY_POINT_GROUP, FEEDBACK_CONTROLLERS,
+                                         REGISTRY, ControllerSpecError, controller_entry,
+                                         make_controller, register_controller)
 
-__all__ = ["CONTROLLERS", "FEEDBACK_CONTROLLERS", "REGISTRY", "controller_entry",
-           "make_controller"]
+__all__ = ["CONTROLLERS", "ENTRY_POINT_GROUP", "FEEDBACK_CONTROLLERS", "REGISTRY",
+           "ControllerSpecError", "controller_entry", "make_controller", "register_controller"]

@@ -106,8 +106,14 @@ def _point_text(fields, values: dict) -> str:
 
 
 def cmd_compare(args) -> int:
+    from bbw_mj.cli.common import controllers_and_options
+    from bbw_mj.controllers.registry import closed_loop_entry
     _preflight(args, "compare", args.out)
-    announce_compile("compare", args.controller)
+    controllers, options = controllers_and_options(args)
+    for spec in controllers:
+        closed_loop_entry(spec)            # a bad spec fails before the folder is claimed
+    if not args.kinematics_only:
+        announce_compile("compare", controllers[0])
     from bbw_mj.feel.profile import load_feel_profile
     from bbw_mj.params.scenarios import load_scenario
     from bbw_mj.params.testbed import load_testbed, resolve_testbed_path
@@ -121,7 +127,8 @@ def cmd_compare(args) -> int:
               else contextlib.nullcontext()) as ex:
             result = compare_testbeds(
                 testbeds, scenarios, load_feel_profile(args.feel), folder.path, ex,
-                controller=args.controller, setting=args.setting, duration=args.duration,
+                controller=controllers, controller_options=options, setting=args.setting,
+                duration=args.duration,
                 physics_step=args.physics_step, control_period=1.0 / args.control_rate,
                 seed=args.seed, simulate=not args.kinematics_only,
                 testbed_files=[str(resolve_testbed_path(t)) for t in args.testbeds])
@@ -190,15 +197,17 @@ def cmd_optimize(args) -> int:
 def register(subparsers) -> None:
     """Add the compare, sweep and optimize subcommands to ``subparsers``."""
     p = subparsers.add_parser(
-        "compare", help="testbeds side by side: metrics table, overlaid plots, linkage schematic")
+        "compare", help="testbeds and controllers side by side: metrics table, overlaid "
+                        "plots, linkage schematic")
     p.add_argument("testbeds", nargs="+", metavar="TESTBED",
-                   help="two or more built-in names or TOML files")
+                   help="built-in names or TOML files: two or more, or one with two or "
+                        "more --controller")
     p.add_argument("--scenario", action="append", default=None, metavar="NAME_OR_FILE",
                    help="scenario to run each testbed on; repeat for several "
                         "(default: fast-apply)")
     p.add_argument("--feel", default="conventional", metavar="NAME_OR_FILE",
                    help="pedal-feel profile (default: %(default)s)")
-    add_controller_args(p)
+    add_controller_args(p, several=True)
     p.add_argument("--duration", type=float, default=None, metavar="S",
                    help="simulated time, s (default: each scenario's)")
     p.add_argument("--physics-step", type=float, default=None, metavar="S",

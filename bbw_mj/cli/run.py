@@ -10,6 +10,7 @@ from bbw_mj.cli.common import (
     add_testbed_arg,
     announce_compile,
     control_period,
+    controller_options,
     print_rows,
     show_progress,
 )
@@ -111,12 +112,25 @@ def _spec_from_args(args):
 
     if args.from_log:
         from bbw_mj.logs.mcap import read_log
+        from bbw_mj.params.toml import parse_toml
         from bbw_mj.runs.provenance import version_mismatch
+        from bbw_mj.runs.spec import controller_mismatch
+        if args.controller_option:
+            from bbw_mj.errors import ParameterError
+            raise ParameterError("--controller-option", args.controller_option[0],
+                                 "no options with --from (the log's are used)")
         log = read_log(args.from_log, stream=str(args.from_log).endswith(".partial"))
+        where = f"{log.path}:params.toml"
+        changed = controller_mismatch(parse_toml(log.attachment_text("params.toml"), where),
+                                      str(args.from_log))
+        if changed and "missing" in changed:
+            from bbw_mj.errors import BbwError
+            raise BbwError(f"{changed}: the run cannot be repeated (restore the file, or run "
+                           "the controller as it is now with --controller)")
         spec = spec_from_log(log)
-        warning = version_mismatch(log.metadata.get("run"), str(args.from_log))
-        if warning:
-            print(f"bbw-mj run: warning: {warning}", file=sys.stderr)
+        for warning in (version_mismatch(log.metadata.get("run"), str(args.from_log)), changed):
+            if warning:
+                print(f"bbw-mj run: warning: {warning}", file=sys.stderr)
         if args.duration is not None:
             spec = dataclasses.replace(spec, duration=args.duration)
         return spec
@@ -128,6 +142,7 @@ def _spec_from_args(args):
         testbed, feel, load_scenario(args.scenario),
         controller=args.controller, setting=args.setting, seed=args.seed, plant_changes=spool,
         plant_options=not args.no_valve_compensation,
+        controller_options=controller_options(args.controller_option),
         control_period=control_period(args.control_rate), physics_step=args.physics_step,
         duration=args.duration)
     overrides = {k: v for k, v in (("pot_bits", args.pot_bits),

@@ -20,6 +20,9 @@ def register(sub) -> None:
                    help="the rig without the viewer scene (light, camera, skybox)")
     p.set_defaults(func=cmd_model)
 
+    p = sub.add_parser("controllers", help="list the controllers: built-ins, registered, "
+                                           "installed plug-ins")
+    p.set_defaults(func=cmd_controllers)
     p = sub.add_parser("warmup", help="compile the sample loops into the on-disk cache once "
                                       "(for images and CI; the first run does it otherwise)")
     p.set_defaults(func=cmd_warmup)
@@ -66,4 +69,17 @@ def cmd_warmup(args) -> int:
     state = "loading from" if done else "compiling into"
     print(f"{state} {where}", flush=True)
     warm_up(lambda what, s: print(f"  {what:<46} {s:6.1f} s", flush=True))
+    return 0
+
+
+def cmd_controllers(args) -> int:
+    """One line per controller (name, where it comes from, summary); a plug-in that does
+    not load is listed with its error, and the command still succeeds."""
+    from bbw_mj.controllers.registry import ENTRY_POINT_GROUP, available_controllers
+    rows = available_controllers()
+    width = max(len(r[0]) for r in rows)
+    for name, source, summary in rows:
+        print(f"  {name:<{width}}  {source:<8}  {summary}")
+    print(f"also: --controller path/to/file.py:Class or pkg.module:Class; plug-ins: entry points "
+          f"of the group {ENTRY_POINT_GROUP}")
     return 0

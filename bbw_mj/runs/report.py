@@ -110,7 +110,7 @@ status <b>{html.escape(log.status)}</b>{partial_note};
 scenario <b>{html.escape(spec.scenario.name)}</b>,
 controller <b>{html.escape(spec.controller)}</b>,
 testbed <b>{html.escape(spec.testbed.name)}</b>, feel <b>{html.escape(profile.name)}</b>.</p>"""
-    side = f"""<h2>Metrics (SI units, from the log)</h2>
+    side = f"""{controller_section(log)}<h2>Metrics (SI units, from the log)</h2>
 <table id="metrics">{metrics_table(metrics)}</table>
 <h2>Events</h2><ul>{events}</ul>
 <h2>Provenance</h2><table>{prov}</table>
@@ -118,6 +118,24 @@ testbed <b>{html.escape(spec.testbed.name)}</b>, feel <b>{html.escape(profile.na
 <h2>Scenario (scenario.toml)</h2><pre>{html.escape(log.attachment_text('scenario.toml'))}</pre>"""
     doc = render_page(f"bbw-mj report: {log_path.name}", header, side, data)
     return _write_page(Path(out) if out else log_path.with_name("report.html"), doc)
+
+
+def controller_section(log) -> str:
+    """The report's table of a user's controller (the log's ``[controller]`` table: where
+    it was resolved from, its class, name and parameters); '' for a built-in."""
+    import html
+
+    from bbw_mj.params.toml import parse_toml
+    table = parse_toml(log.params_toml, f"{log.path}:params.toml").get("controller")
+    if not isinstance(table, dict):
+        return ""
+    rows = [(k, v) for k, v in table.items() if k not in ("parameters", "params")]
+    rows += [(f"parameter {k}", v) for k, v in (table.get("parameters") or {}).items()]
+    if table.get("params") is not None:
+        rows.append(("params array", ", ".join(f"{x:.6g}" for x in table["params"])))
+    body = "".join(f"<tr><td>{html.escape(str(k))}</td><td><code>{html.escape(str(v))}</code>"
+                   "</td></tr>" for k, v in rows)
+    return f'<h2>Controller</h2><table id="controller">{body}</table>\n'
 
 
 def _write_page(out: Path, doc: str) -> Path:

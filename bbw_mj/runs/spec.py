@@ -7,6 +7,14 @@ profile, scenario, controller name and options, sensors and timing.
 :meth:`RunSpec.simulate` is the one place a spec becomes a loop run.  It
 serializes to the ``params.toml`` attached to each log and back
 (:func:`spec_from_log`), so ``bbw-mj run --from LOG`` repeats a run bit for bit.
+
+``controller`` is a controller spec (:data:`bbw_mj.controllers.registry.SPEC_FORMS`): a
+built-in or plug-in name, ``path/to/file.py:Class`` or ``pkg.module:Class``.  A
+controller that is not a built-in adds a ``[controller]`` table to ``params.toml``:
+its spec, where it was resolved from (file and SHA-256, module, or entry point and
+distribution), its class and ``name``, and its parameters (its ``config`` and, for a
+compiled controller, its ``params`` array); ``[controller_config]`` then holds the
+options it was built with, which a rerun passes again.
 """
 
 from __future__ import annotations
@@ -34,7 +42,16 @@ from bbw_mj.params.toml import (
     tomlable,
     untomlable,
 )
-from bbw_mj.controllers.registry import CONTROLLERS, DEFAULT_CONTROLLER, controller_entry
+from bbw_mj.controllers.registry import (
+    DEFAULT_CONTROLLER,
+    REGISTRY,
+    SPEC_FORMS,
+    ControllerSpecError,
+    check_options,
+    closed_loop_entry,
+    controller_entry,
+    file_sha256,
+)
 
 
 @dataclass(frozen=True)
@@ -44,7 +61,7 @@ class RunSpec:
     testbed: Testbed                 #: the plant
     feel: FeelProfile
     scenario: Scenario
-    controller: str = DEFAULT_CONTROLLER
+    controller: str = DEFAULT_CONTROLLER   #: a controller spec (SPEC_FORMS)
     controller_config: dict = field(default_factory=dict)   #: options of make_controller
     controller_model: Testbed | None = None                  #: None: the plant itself
     sensors: SensorConfig = field(default_factory=SensorConfig)
@@ -55,6 +72,9 @@ class RunSpec:
     def __post_init__(self) -> None:
         def bad(name, value, allowed):
             raise ParameterError(name, value, allowed)
+        if not isinstance(self.controller, str) or not self.controller.strip():
+            raise ControllerSpecError(self.controller, "not a controller spec (a string)",
+                                      SPEC_FORMS)
         if not (isinstance(self.control_period, (int, float)) and math.isfinite(self.control_period)
                 and 0 < self.control_period <= 0.1):
             bad("control_period", self.control_period, "0 < period <= 0.1 s (control rate >= 10 Hz)")
@@ -67,7 +87,8 @@ class RunSpec:
     def for_setting(cls, testbed: Testbed, feel: FeelProfile, scenario: Scenario, *,
                     controller: str = DEFAULT_CONTROLLER, setting: str = "ideal",
                     seed: int = 1, plant_changes: dict | None = None,
-                    plant_options: bool = True, **timing) -> "RunSpec":
+                    plant_options: bool = True, controller_options: dict | None = None,
+                    **timing) -> "RunSpec":
         """The closed-loop case of ``testbed`` in ``setting`` (:mod:`bbw_mj.params.presets`).
 
         ``plant_changes`` (dotted testbed fields) change the plant after the
@@ -75,14 +96,18 @@ class RunSpec:
         not know of).  With ``plant_options`` the controller gets the options
         its registry entry gives for the plant (e.g. feedback linearization
         compensates a known spool lag) and for the feel and scenario (e.g. the
-        state-feedback design's operating points).  ``timing``: control_period,
-        physics_step, duration (s).
+        state-feedback design's operating points).  ``controller_options`` (e.g.
+        ``bbw-mj run --controller-option``) are given to the controller over those,
+        checked against its configuration first (:func:`~bbw_mj.controllers.registry.
+        check_options`).  ``timing``: control_period, physics_step, duration (s).
         """
-        entry = controller_entry(controller)
+        entry = closed_loop_entry(controller)
+        options = check_options(controller, dict(controller_options or {}))
         st = presets.setting(setting, testbed, seed=seed)
         plant = st.plant.replace(**plant_changes) if plant_changes else st.plant
         config = ({**entry.case_options(feel, scenario), **entry.plant_options(plant)}
                   if plant_options else {})
+        config.update(options)
         return cls(testbed=plant, feel=feel, scenario=scenario, controller=controller,
                    controller_config=config, controller_model=st.controller_model,
                    sensors=st.sensors, **timing)
@@ -118,10 +143,12 @@ class RunSpec:
         spec's controller when already built (its resolved configuration is read)."""
         ctl = controller if controller is not None else self.build_controller()
         config = getattr(ctl, "config", None)
-        resolved = to_toml_table(config) if dataclasses.is_dataclass(config) else \
-            dict(self.controller_config)
+        entry = controller_entry(self.controller)
+        resolved = to_toml_table(config) if dataclasses.is_dataclass(config) and entry.builtin \
+            else dict(self.controller_config)
         from bbw_mj.rig.spec import build_model
-        run = {"controller": self.controller, "control_period": self.control_period,
+        run = {"controller": entry.identity.get("canonical", self.controller),
+               "control_period": self.control_period,
                "physics_step": self.physics_step or float(build_model(self.testbed).opt.timestep),
                "duration": self.duration if self.duration is not None else self.scenario.duration}
         params = {"run": run, "testbed": to_toml_table(self.testbed),
@@ -129,6 +156,8 @@ class RunSpec:
                   "controller_config": tomlable(resolved),
                   "feel": feel_profile_to_toml_table(self.feel),
                   "sensors": to_toml_table(self.sensors)}
+        if not entry.builtin:
+            params["controller"] = controller_table(entry, ctl)
         return params, self.scenario.to_table()
 
     @classmethod
@@ -150,11 +179,18 @@ class RunSpec:
                                      "missing table", where)
         run = from_toml_table(_RunTable, params["run"], file=where, prefix="run")
         config = params.get("controller_config", {})
-        config_class = controller_entry(run.controller).config_class()
+        # a user's controller is not imported here (a log is read, never run, by reading
+        # it: report, plot, inspect); its options are checked when it is built
+        builtin = REGISTRY.get(run.controller)
+        config_class = builtin.config_class() if builtin is not None and builtin.builtin \
+            else None
         if config_class is not None:
             from_toml_table(config_class, config, file=where, prefix="controller_config")
         elif not isinstance(config, dict):
             raise ParameterError("controller_config", config, "a table", "wrong type", where)
+        if not isinstance(params.get("controller", {}), dict):
+            raise ParameterError("controller", params["controller"], "a table", "wrong type",
+                                 where)
         try:
             feel = feel_profile_from_toml_table(params["feel"], file=where)
         except ParameterError as err:
@@ -177,14 +213,16 @@ class RunSpec:
 
 
 #: The tables of a log's params.toml (:meth:`RunSpec.to_tables`).
-_PARAMS_TABLES = ("run", "testbed", "controller_model", "controller_config", "feel", "sensors")
+_PARAMS_TABLES = ("run", "testbed", "controller_model", "controller_config", "feel", "sensors",
+                  "controller")
 
 
 @dataclass(frozen=True)
 class _RunTable:
     """The ``[run]`` table of a log's params.toml (ranges: :class:`RunSpec`)."""
 
-    controller: str = option("controller name", choices=CONTROLLERS)
+    controller: str = option("controller spec: a built-in or plug-in name, FILE.py:Class or "
+                             "module:Class")
     control_period: float = quantity("s", "control period", gt=0.0, le=0.1)
     physics_step: float = quantity("s", "physics step", gt=0.0, le=0.1)
     duration: float = quantity("s", "simulated time", ge=0.0, le=MAX_DURATION)
@@ -208,3 +246,46 @@ def spec_from_log(log) -> RunSpec:
     params = parse_toml(log.attachment_text("params.toml"), where)
     scenario = parse_toml(log.attachment_text("scenario.toml"), scenario_where)
     return RunSpec.from_tables(params, scenario, where, scenario_where)
+
+
+def controller_table(entry, controller) -> dict:
+    """The ``[controller]`` table of a controller that is not a built-in: its identity
+    (spec, source, target; file and sha256; entry point and distribution), its class and
+    ``name``, its ``config`` (a dataclass or a dict) and a compiled controller's ``params``."""
+    table = {"source": entry.source, **{k: v for k, v in entry.identity.items()
+                                         if k != "canonical"}}
+    cls = type(controller)
+    table["class"] = (cls.__qualname__ if entry.source == "file"    # its module: the file
+                      else f"{cls.__module__}.{cls.__qualname__}")
+    table["name"] = str(getattr(controller, "name", ""))
+    config = getattr(controller, "config", None)
+    if dataclasses.is_dataclass(config) and not isinstance(config, type):
+        table["parameters"] = tomlable(to_toml_table(config))
+    elif isinstance(config, dict):
+        table["parameters"] = tomlable({str(k): v for k, v in config.items()})
+    params = getattr(controller, "params", None)
+    if params is not None:
+        try:
+            table["params"] = [float(x) for x in params]
+        except (TypeError, ValueError):
+            pass
+    return table
+
+
+def controller_mismatch(params: dict, where: str = "the log") -> str | None:
+    """A one-line warning when the controller file recorded in ``params`` (a log's
+    params.toml table) differs from the file as it is now (None when it is the same or
+    the controller is no file's)."""
+    table = params.get("controller") if isinstance(params, dict) else None
+    if not isinstance(table, dict) or not table.get("file") or not table.get("sha256"):
+        return None
+    from pathlib import Path
+    path = Path(table["file"])
+    if not path.is_file():
+        return f"the controller file {path} recorded in {where} is missing"
+    now = file_sha256(path)
+    if now == table["sha256"]:
+        return None
+    return (f"the controller file {path} changed since {where} was written (sha256 "
+            f"{table['sha256'][:12]}… then, {now[:12]}… now): the rerun runs the file as it is "
+            "now")

@@ -1,6 +1,9 @@
-"""Side-by-side comparison of two or more testbeds on the same scenarios.
+"""Side-by-side comparison of testbeds and controllers on the same scenarios.
 
-:func:`compare_testbeds` runs every testbed on every scenario (closed loop, through
+:func:`compare_testbeds` runs every testbed with every controller (two or more
+columns: testbeds × controllers, each controller a spec of
+:mod:`bbw_mj.controllers.registry`, a user's beside a built-in) on every scenario
+(closed loop, through
 an executor of :mod:`bbw_mj.studies.executors`, arrays kept for the plots) and writes
 
 * ``compare.csv`` (SI) and ``compare.md`` (readable units): the linkage figures
@@ -81,12 +84,13 @@ class CompareTask:
     testbed: Testbed
     feel: FeelProfile
     scenario: Scenario
-    controller: str = DEFAULT_CONTROLLER
+    controller: str = DEFAULT_CONTROLLER  #: a controller spec
     setting: str = "ideal"
     control_period: float = 1e-4          #: s
     physics_step: float | None = None     #: s
     duration: float | None = None         #: s
     seed: int = 1
+    controller_options: dict = field(default_factory=dict)   #: over the registry's
 
 
 @dataclass
@@ -137,7 +141,8 @@ def run_compare_task(task: CompareTask) -> CompareRun:
         spec = RunSpec.for_setting(task.testbed, task.feel, task.scenario,
                                    controller=task.controller, setting=task.setting,
                                    seed=task.seed, control_period=task.control_period,
-                                   physics_step=task.physics_step, duration=task.duration)
+                                   physics_step=task.physics_step, duration=task.duration,
+                                   controller_options=task.controller_options)
         result = spec.simulate(sinks=[kept], record=False)
     except SimulationDiverged as err:
         return CompareRun(task.label, task.scenario.name, "diverged", str(err),
@@ -162,32 +167,64 @@ class CompareResult:
     markdown: str
 
 
-def unique_labels(testbeds: list[Testbed]) -> list[str]:
-    """Testbed names, made distinct with #2, #3 … where they repeat."""
+def unique_labels(testbeds: list[Testbed], controllers: list[str] | None = None) -> list[str]:
+    """Column labels, made distinct with #2, #3 … where they repeat: the testbeds' names
+    (one controller), the controllers' (one testbed, several controllers) or
+    ``testbed / controller``; ``controllers`` one per testbed entry (a file or module
+    spec is labelled by its class name)."""
+    names = [tb.name for tb in testbeds]
+    if controllers is not None and len(set(controllers)) > 1:
+        short = [c.rpartition(":")[2] or c for c in controllers]
+        names = short if len(set(names)) == 1 else [f"{n} / {c}" for n, c in zip(names, short)]
     seen: dict[str, int] = {}
     out = []
-    for tb in testbeds:
-        seen[tb.name] = seen.get(tb.name, 0) + 1
-        out.append(tb.name if seen[tb.name] == 1 else f"{tb.name}#{seen[tb.name]}")
+    for name in names:
+        seen[name] = seen.get(name, 0) + 1
+        out.append(name if seen[name] == 1 else f"{name}#{seen[name]}")
     return out
 
 
 def compare_testbeds(testbeds: list[Testbed], scenarios: list[Scenario], feel: FeelProfile,
-                     out: str | Path, executor=None, *, controller: str = DEFAULT_CONTROLLER,
+                     out: str | Path, executor=None, *,
+                     controller: str | list[str] = DEFAULT_CONTROLLER,
                      setting: str = "ideal", duration: float | None = None,
                      physics_step: float | None = None, control_period: float = 1e-4,
                      seed: int = 1, simulate: bool = True,
-                     testbed_files=None) -> CompareResult:
-    """Compare ``testbeds`` (two or more) on ``scenarios``; write the files into ``out``.
+                     testbed_files=None, controller_options=None) -> CompareResult:
+    """Compare ``testbeds`` with ``controller`` (a spec, or a list of specs) on
+    ``scenarios``: one column per testbed and controller, two or more; write the files
+    into ``out``.
 
+    ``controller_options``: one dict of options per controller (default none), over
+    the registry's for the plant and case.  Every controller spec is resolved and its
+    options checked before any run.
     ``testbed_files``: the testbeds' files, named in an error about one of them.
 
     ``simulate=False`` skips the runs (linkage figures, pedal-ratio plot and
     schematic only).  Runs go through ``executor.submit`` (default: in this process).
     """
-    if len(testbeds) < 2:
-        raise ParameterError("testbeds", len(testbeds), "two or more testbeds",
-                             "nothing to compare")
+    controllers = [controller] if isinstance(controller, str) else list(controller)
+    options = list(controller_options) if controller_options is not None else \
+        [{} for _ in controllers]
+    if not controllers or len(options) != len(controllers):
+        raise ParameterError("controller_options", len(options),
+                             f"one dict per controller ({len(controllers)})")
+    if len(testbeds) * len(controllers) < 2 or not testbeds:
+        raise ParameterError("testbeds", len(testbeds), "two or more testbeds, or one testbed "
+                             "and two or more controllers", "nothing to compare")
+    if simulate:
+        from bbw_mj.controllers.registry import check_options, closed_loop_entry
+        for c, o in zip(controllers, options):
+            check_options(c, o)
+        # a file spec made absolute: a worker process resolves the same file
+        specs = [closed_loop_entry(c).identity.get("canonical", c) for c in controllers]
+    else:
+        specs = list(controllers)
+    # one column per (testbed, controller)
+    columns = [(i, tb, c, o) for i, tb in enumerate(testbeds)
+               for c, o in zip(specs, options)]
+    testbed_files = [testbed_files[i] for i, *_ in columns] if testbed_files else None
+    testbeds = [tb for _, tb, _, _ in columns]
     for i, tb in enumerate(testbeds):
         if simulate:
             check_travel(feel, tb, testbed_files[i] if testbed_files else None)
@@ -198,14 +235,15 @@ def compare_testbeds(testbeds: list[Testbed], scenarios: list[Scenario], feel: F
                              "names that stay distinct as file names", "duplicate")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    labels = unique_labels(testbeds)
+    labels = unique_labels(testbeds, [c for _ in range(len(testbeds) // len(controllers))
+                                      for c in controllers])
     runs: list[CompareRun] = []
     if simulate:
         from bbw_mj.studies.executors import InProcessExecutor
         ex = executor if executor is not None else InProcessExecutor()
-        tasks = [CompareTask(lab, tb, feel, sc, controller, setting, control_period,
-                             physics_step, duration, seed)
-                 for sc in scenarios for lab, tb in zip(labels, testbeds)]
+        tasks = [CompareTask(lab, tb, feel, sc, c, setting, control_period,
+                             physics_step, duration, seed, dict(o))
+                 for sc in scenarios for lab, (_, tb, c, o) in zip(labels, columns)]
         futures = [ex.submit(run_compare_task, t) for t in tasks]
         runs = [f.result() for f in futures]
     rows = table(labels, testbeds, scenarios if simulate else [], runs)

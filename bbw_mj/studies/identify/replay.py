@@ -80,7 +80,8 @@ def _run(testbed: Testbed, valve: np.ndarray, force_times: np.ndarray, forces: n
          start=None):
     from bbw_mj.loop.simulate import simulate
     from bbw_mj.studies.identify.initial import apply_initial_state
-    from bbw_mj.controllers.open_loop import OpenLoopValve, SampledProgram
+    from bbw_mj.controllers.open_loop import SampledProgram
+    from bbw_mj.controllers.registry import make_controller
     program = SampledProgram(tuple(np.asarray(valve, float)), sample_time_s=dt)
     scenario = Scenario("record force", float(max(duration, force_times[-1])), "trace",
                         tuple(map(float, force_times)), tuple(map(float, forces)))
@@ -89,7 +90,7 @@ def _run(testbed: Testbed, valve: np.ndarray, force_times: np.ndarray, forces: n
         raise ParameterError("geometry.travel_max", testbed.geometry.travel_max,
                              f">= {feel.s_max:g} m (the replay's reference feel)")
     period = dt
-    ctl = OpenLoopValve(period, program)
+    ctl = make_controller("open-loop", None, period, program=program)   # the registry's player
     init = None if start is None else (
         lambda model, data, plant: apply_initial_state(model, data, plant, testbed, start))
     return simulate(testbed, feel, scenario, ctl, control_period=period,

@@ -81,7 +81,8 @@ def evaluate_case(task: CaseTask) -> dict:
             spec = RunSpec.for_setting(testbed, feel, scenario, controller=task.controller,
                                        setting=task.setting, seed=task.seed,
                                        control_period=task.control_period,
-                                       physics_step=task.physics_step, duration=task.duration)
+                                       physics_step=task.physics_step, duration=task.duration,
+                                       controller_options=task.controller_options)
             if task.log_dir is not None:
                 from bbw_mj.runs.execute import execute
                 # The log names the case, not the worker's command line: a case's

@@ -22,7 +22,7 @@ import hashlib
 import itertools
 import json
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -48,7 +48,12 @@ from bbw_mj.params.testbed import (
 )
 from bbw_mj.params.toml import from_toml_table, read_toml, to_toml_table
 from bbw_mj.studies.sweep.objective import Objective
-from bbw_mj.controllers.registry import DEFAULT_CONTROLLER, FEEDBACK_CONTROLLERS
+from bbw_mj.controllers.registry import (
+    DEFAULT_CONTROLLER,
+    check_options,
+    closed_loop_entry,
+    is_file_spec,
+)
 
 #: Bumped when the record format or the evaluation changes: old records no longer match.
 RECORD_VERSION = 2
@@ -78,7 +83,8 @@ class SweepOptions:
 
     name: str | None = option("name of the sweep (omitted: the file's stem)", default=None)
     description: str = option("free text", default="")
-    controller: str = option("the closed-loop controller", choices=FEEDBACK_CONTROLLERS,
+    controller: str = option("the closed-loop controller: a built-in or plug-in name, "
+                             "FILE.py:Class (relative to the sweep file) or module:Class",
                              default=DEFAULT_CONTROLLER)
     setting: str = option("ideal or realistic plant, model and sensors (docs/control.md)",
                           choices=SETTINGS, default="ideal")
@@ -122,7 +128,8 @@ _OPTIONS, _SAMPLING = SweepOptions(), Sampling()
 
 #: Every top-level key of a sweep file.
 _TOP_KEYS = ({f.name for f in dataclasses.fields(SweepOptions)}
-             | {"base", "feel", "scenarios", "sampling", "fields", "objective", "plots"})
+             | {"base", "feel", "scenarios", "sampling", "fields", "objective", "plots",
+                "controller_options"})
 
 
 @dataclass(frozen=True)
@@ -218,11 +225,19 @@ class CaseTask:
     duration: float | None      #: s (None: the scenario's)
     seed: int                   #: sensor-noise seed (realistic setting)
     log_dir: str | None = None  #: write an MCAP log of the run there (closed loop)
+    controller_options: dict = field(default_factory=dict)   #: the definition's
+    controller_sha256: str | None = None   #: of a file or module controller's source file
 
     def identity(self) -> dict:
-        """The inputs that define the result (everything but where the log goes)."""
+        """The inputs that define the result (everything but where the log goes); the
+        controller's options and source hash only where there are any (a built-in's
+        cases keep their hashes)."""
         d = dataclasses.asdict(self)
         d.pop("log_dir")
+        if not d["controller_options"]:
+            d.pop("controller_options")
+        if d["controller_sha256"] is None:
+            d.pop("controller_sha256")
         d["record_version"] = RECORD_VERSION
         return d
 
@@ -263,6 +278,12 @@ class SweepDefinition:
     map_fields: tuple[str, ...] = ()                #: the two fields of the metric maps
     map_metrics: tuple[str, ...] = ()
     description: str = _OPTIONS.description
+    controller_options: dict = field(default_factory=dict)   #: over the registry's
+
+    @property
+    def controller_sha256(self) -> str | None:
+        """SHA-256 of the controller's source file (a file or module spec), else None."""
+        return closed_loop_entry(self.controller).identity.get("sha256")
 
     def __post_init__(self) -> None:
         safe_name(self.name, "name")     # the default output folder is runs/sweep-NAME
@@ -316,7 +337,9 @@ class SweepDefinition:
             controller=self.controller, setting=self.setting, model=self.model,
             control_period=self.control_period, physics_step=self.physics_step,
             duration=self.duration, seed=self.seed,
-            log_dir=None if log_dir is None else str(log_dir))
+            log_dir=None if log_dir is None else str(log_dir),
+            controller_options=dict(self.controller_options),
+            controller_sha256=self.controller_sha256)
 
     def point_tasks(self, values, log_dir: str | Path | None = None) -> list[CaseTask]:
         """The tasks of one point (field values in field order) on every scenario."""
@@ -335,6 +358,8 @@ class SweepDefinition:
             t["duration"] = self.duration
         if self.physics_step is not None:
             t["physics_step"] = self.physics_step
+        if self.controller_options:
+            t["controller_options"] = dict(self.controller_options)
         t["sampling"] = {"method": self.method, "seed": self.sample_seed}
         if self.method == "lhs":
             t["sampling"]["n"] = self.n
@@ -381,6 +406,20 @@ def sweep_from_table(table: dict, where: str | Path | None = None,
             LoopTiming(opts.physics_step, opts.control_period)
         except ParameterError as err:
             raise err.with_context(where) from None
+    controller = opts.controller
+    if is_file_spec(controller):
+        path, _, attr = controller.rpartition(":")
+        if folder is not None and not Path(path).expanduser().is_absolute():
+            controller = f"{folder / path}:{attr}"
+    controller_options = table.get("controller_options", {})
+    if not isinstance(controller_options, dict):
+        raise ParameterError("controller_options", controller_options, "a table of the "
+                             "controller's options", "wrong type", where)
+    try:
+        controller = closed_loop_entry(controller).identity.get("canonical", controller)
+        check_options(controller, controller_options, "controller_options")
+    except ParameterError as err:
+        raise (err if err.file else err.with_context(where)) from None
     base = table.get("base", "reference")
     base_tb = testbed_from_table(base, str(where)) if isinstance(base, dict) else \
         load_testbed(_resolve(str(base), folder))
@@ -438,10 +477,11 @@ def sweep_from_table(table: dict, where: str | Path | None = None,
         name=name,
         description=opts.description, base=base_tb, fields=fields, scenarios=scenarios,
         feel=feel_p, method=sampling.method, n=sampling.n, sample_seed=sampling.seed,
-        controller=opts.controller, setting=opts.setting, model=opts.model,
+        controller=controller, setting=opts.setting, model=opts.model,
         duration=opts.duration, physics_step=opts.physics_step,
         control_period=opts.control_period, seed=opts.seed, objective=objective,
-        map_fields=map_fields, map_metrics=plots.metrics)
+        map_fields=map_fields, map_metrics=plots.metrics,
+        controller_options=dict(controller_options))
 
 
 def load_sweep(path: str | Path) -> SweepDefinition:
@@ -460,6 +500,7 @@ class TaskFactory:
 
     def __init__(self, definition: SweepDefinition):
         self.d = definition
+        self.sha256 = definition.controller_sha256
         base, feel = to_toml_table(definition.base), feel_profile_to_toml_table(definition.feel)
         self.tables = [(base, feel, sc.to_table()) for sc in definition.scenarios]
         self.around = []
@@ -476,7 +517,9 @@ class TaskFactory:
                         controller=d.controller, setting=d.setting, model=d.model,
                         control_period=d.control_period, physics_step=d.physics_step,
                         duration=d.duration, seed=d.seed,
-                        log_dir=None if log_dir is None else str(log_dir))
+                        log_dir=None if log_dir is None else str(log_dir),
+                        controller_options=dict(d.controller_options),
+                        controller_sha256=self.sha256)
 
     def task(self, case: Case, log_dir: str | Path | None = None) -> CaseTask:
         """:meth:`SweepDefinition.task` of ``case`` (its tables shared with the others)."""
