@@ -29,6 +29,7 @@ _HOMES = {
     "PedalFeel": "bbw_mj.feel.solver", "fit_feel_profile": "bbw_mj.feel.fit",
     # controllers
     "make_controller": "bbw_mj.controllers.registry", "CONTROLLERS": "bbw_mj.controllers.registry",
+    "register_controller": "bbw_mj.controllers.registry",
     # the rig and the loop
     "build_model": "bbw_mj.rig.spec", "simulate": "bbw_mj.loop.simulate",
     "SimResult": "bbw_mj.loop.simulate", "CHANNELS": "bbw_mj.loop.channels",

@@ -477,6 +477,18 @@ def _from_plugin(spec: str) -> ControllerEntry | None:
     return entry
 
 
+def check_spec_form(spec) -> str:
+    """``spec`` when it has the form of a controller spec (a name, ``PATH:Class`` or
+    ``module:Class``; nothing is resolved or imported), else :class:`ControllerSpecError`."""
+    if isinstance(spec, str) and _NAME.match(spec):
+        return spec
+    if isinstance(spec, str) and ":" in spec:
+        where, _, attr = spec.rpartition(":")
+        if where and _DOTTED.match(attr) and (is_file_spec(spec) or _DOTTED.match(where)):
+            return spec
+    raise ControllerSpecError(spec, "not a controller spec")
+
+
 def controller_entry(spec: str) -> ControllerEntry:
     """The registry entry of a controller spec (:data:`SPEC_FORMS`): a registered name
     (built-ins first), a file or module spec, else an installed plug-in's name; any

@@ -5,6 +5,12 @@ runs the reference fast-apply case with :class:`PositionPD`, first in the
 compiled loop (``simulate``'s default), then in the Python loop
 (``compiled=False``), and prints the peak tracking error and the wall time of each.
 
+Every command runs it by its file and class, with its constructor's keywords as
+options (the class is built as ``PositionPD(model_testbed, period, **options)``)::
+
+    bbw-mj run --controller examples/compiled_controller.py:PositionPD --controller-option kd=0.5
+    bbw-mj compare reference --controller examples/compiled_controller.py:PositionPD --controller pid
+
 The law, on the piston position s (from the measured pedal angle by the exact
 kinematics of the controller's model) and the reference piston motion s_kd, ṡ_kd:
 

@@ -48,6 +48,7 @@ from bbw_mj.controllers.registry import (
     SPEC_FORMS,
     ControllerSpecError,
     check_options,
+    check_spec_form,
     closed_loop_entry,
     controller_entry,
     file_sha256,
@@ -229,6 +230,7 @@ class _RunTable:
 
     def __post_init__(self) -> None:
         check_fields(self)
+        check_spec_form(self.controller)
 
 
 def spec_from_log(log) -> RunSpec:
