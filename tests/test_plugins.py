@@ -305,6 +305,8 @@ def test_sweep_with_a_file_controller(tmp_path, user_file):
     task = d.task(d.cases()[0])
     assert task.controller_options == {"kd": 0.1}
     assert task.controller_sha256 == registry.file_sha256(user_file)
+    from bbw_mj.studies.sweep.definition import TaskFactory
+    assert TaskFactory(d).case_hash(d.cases()[0]) == task.case_hash    # the fast path agrees
     record = evaluate_case(task)
     assert record["status"] == "ok", record["reason"]
     builtin = sweep_from_table({"duration": 0.02, "fields": table["fields"]}, tmp_path / "b.toml")
@@ -315,3 +317,23 @@ def test_sweep_with_a_file_controller(tmp_path, user_file):
     assert d2.task(d2.cases()[0]).case_hash != task.case_hash       # an edit is a new case
     with pytest.raises(ParameterError, match="s.toml"):
         sweep_from_table({**table, "controller": "absent.py:X"}, tmp_path / "s.toml", tmp_path)
+
+
+def test_sweep_cli_runs_a_file_controller_in_worker_processes(tmp_path, user_file):
+    """The sweep's controller = "mine.py:PositionPD" (relative to the sweep file), its
+    options, two cases in a pool of worker processes, each resolving the file itself."""
+    (tmp_path / "s.toml").write_text(
+        'controller = "mine.py:PositionPD"\nduration = 0.05\n'
+        "[controller_options]\nkd = 0.1\n"
+        '[[fields]]\npath = "geometry.r1"\nvalues = [0.068, 0.07]\n')
+    elsewhere = tmp_path / "cwd"
+    elsewhere.mkdir()
+    r = cli("sweep", str(tmp_path / "s.toml"), "--workers", "2", "--no-plots", "--quiet",
+            "--out", str(tmp_path / "out"), cwd=elsewhere)
+    assert r.returncode == 0, r.stderr
+    import csv
+    rows = list(csv.DictReader(line for line in
+                               (tmp_path / "out" / "results.csv").read_text().splitlines()
+                               if not line.startswith("#")))
+    assert [row["status"] for row in rows] == ["ok", "ok"], rows
+    assert all(0 < float(row["peak_piston_error_m"]) < 5e-3 for row in rows)

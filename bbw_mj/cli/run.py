@@ -123,7 +123,7 @@ def _spec_from_args(args):
         where = f"{log.path}:params.toml"
         changed = controller_mismatch(parse_toml(log.attachment_text("params.toml"), where),
                                       str(args.from_log))
-        if changed and "missing" in changed:
+        if changed and changed.endswith("is missing"):
             from bbw_mj.errors import BbwError
             raise BbwError(f"{changed}: the run cannot be repeated (restore the file, or run "
                            "the controller as it is now with --controller)")

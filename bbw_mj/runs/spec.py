@@ -284,7 +284,10 @@ def controller_mismatch(params: dict, where: str = "the log") -> str | None:
     from pathlib import Path
     path = Path(table["file"])
     if not path.is_file():
-        return f"the controller file {path} recorded in {where} is missing"
+        if table.get("source") == "file":
+            return f"the controller file {path} recorded in {where} is missing"
+        return (f"the controller's module file {path} recorded in {where} is not there now: "
+                f"{table.get('target')} is imported from where it is now")
     now = file_sha256(path)
     if now == table["sha256"]:
         return None
