@@ -520,17 +520,19 @@ def closed_loop_entry(spec: str) -> ControllerEntry:
 
 
 def check_options(spec: str, options: dict, where: str = "--controller-option") -> dict:
-    """``options`` of controller ``spec`` checked where its entry knows them (a
-    configuration dataclass: names, types and ranges, as a parameter file's; a
-    user's class: its constructor's keywords, at build); returned as given."""
+    """``options`` of controller ``spec`` checked where its entry knows them: a
+    configuration dataclass's fields by name, type and range, as a parameter file's
+    (returned as that dataclass holds them, e.g. arrays as tuples); a user's class's
+    keywords at build, against its constructor (returned as given)."""
     entry = controller_entry(spec)
     config_class = entry.config_class()
-    if config_class is not None and options:
-        from bbw_mj.params.toml import from_toml_table
-        extra = {k: options[k] for k in entry.extra_options if k in options}
-        rest = {k: v for k, v in options.items() if k not in extra}
-        from_toml_table(config_class, _tomlable(rest), prefix=where)
-    return options
+    if config_class is None or not options:
+        return dict(options)
+    from bbw_mj.params.toml import from_toml_table
+    extra = {k: options[k] for k in entry.extra_options if k in options}
+    rest = {k: v for k, v in options.items() if k not in extra}
+    config = from_toml_table(config_class, _tomlable(rest), prefix=where)
+    return {**{k: getattr(config, k) for k in rest}, **extra}
 
 
 def _tomlable(value):

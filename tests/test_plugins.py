@@ -220,8 +220,12 @@ def test_bad_specs_are_one_line_naming_spec_reason_and_expected(tmp_path, monkey
     assert "importing" in _error("broken.py:X") and "nowhere_to_be_found" in _error("broken.py:X")
     assert "ModuleNotFoundError" in _error("no_such_pkg.mod:Class")
     assert "unknown controller" in _error("no-such-controller")
-    with pytest.raises(ParameterError, match="tuning_points|bogus"):
+    with pytest.raises(ParameterError, match="--controller-option.bogus"):
         registry.check_options("pid", {"bogus": 1.0})
+    with pytest.raises(ParameterError, match="--controller-option.gain_margin_db"):
+        registry.check_options("pid", {"gain_margin_db": "high"})
+    typed = registry.check_options("pid", {"gain_margin_db": 10})   # as the config holds it
+    assert typed == {"gain_margin_db": 10.0} and type(typed["gain_margin_db"]) is float
     from bbw_mj.cli.main import main
     import io
     from contextlib import redirect_stderr

@@ -17,7 +17,7 @@ def add_testbed_arg(p: argparse.ArgumentParser) -> None:
 
 #: --controller's help: what a controller spec may be.
 CONTROLLER_HELP = ("a built-in ({builtins}), an installed plug-in's name, FILE.py:CLASS or "
-                   "MODULE:CLASS (docs/control.md, \"Your own controller\")")
+                   "MODULE:CLASS (docs/control.md, \"Your own controller in every command\")")
 
 
 def add_controller_args(p: argparse.ArgumentParser, several: bool = False) -> None:
