@@ -192,7 +192,8 @@ ENTRY_POINT_GROUP = "bbw_mj.controllers"
 SPEC_FORMS = ("a built-in name (" + ", ".join(CONTROLLERS) + "), a registered or installed "
               "plug-in name, path/to/file.py:Class or pkg.module:Class")
 #: How a user's class or factory is called.
-CONSTRUCTOR = "Class(model_testbed, period, **options) giving a controller (bbw_mj.controllers.base)"
+CONSTRUCTOR = ("Class(model_testbed, period, **options) giving a controller "
+               "(bbw_mj.controllers.base)")
 
 _NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.+-]*$")
 _DOTTED = re.compile(r"^[A-Za-z_]\w*(\.[A-Za-z_]\w*)*$")
@@ -305,7 +306,8 @@ def register_controller(name=None, factory=None, *, summary: str | None = None,
             return obj
         return decorate
     if name is None:
-        name = factory.name if isinstance(factory, ControllerEntry) else getattr(factory, "name", None)
+        name = (factory.name if isinstance(factory, ControllerEntry)
+                else getattr(factory, "name", None))
     if not isinstance(name, str) or not _NAME.match(name):
         raise ControllerSpecError(name, "not a controller name", "letters, digits and . _ + - "
                                   "(no ':', '/' or spaces: those are file and module specs)")
@@ -544,8 +546,10 @@ def available_controllers() -> list[tuple[str, str, str]]:
     """(name, source, summary) of every registered controller and installed plug-in; a
     plug-in that does not load has its one-line error as its summary."""
     rows = [(e.name, e.source, e.summary) for e in REGISTRY.values()]
-    for name in plugin_entry_points():
+    for name, eps in plugin_entry_points().items():
         if name in REGISTRY:
+            rows.append((name, "plugin", f"not used: the {REGISTRY[name].source} controller of "
+                         f"that name comes first ({eps[0].value} of {_distribution(eps[0])})"))
             continue
         try:
             e = _from_plugin(name)

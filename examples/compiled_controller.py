@@ -8,8 +8,10 @@ compiled loop (``simulate``'s default), then in the Python loop
 Every command runs it by its file and class, with its constructor's keywords as
 options (the class is built as ``PositionPD(model_testbed, period, **options)``)::
 
-    bbw-mj run --controller examples/compiled_controller.py:PositionPD --controller-option kd=0.5
-    bbw-mj compare reference --controller examples/compiled_controller.py:PositionPD --controller pid
+    bbw-mj run --controller examples/compiled_controller.py:PositionPD \\
+        --controller-option kd=0.5
+    bbw-mj compare reference --controller examples/compiled_controller.py:PositionPD \\
+        --controller pid
 
 The law, on the piston position s (from the measured pedal angle by the exact
 kinematics of the controller's model) and the reference piston motion s_kd, ṡ_kd:

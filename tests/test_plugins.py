@@ -156,7 +156,12 @@ def _plugin_folder(tmp_path) -> Path:
     info.mkdir()
     (info / "METADATA").write_text("Metadata-Version: 2.1\nName: bbwplug\nVersion: 0.1\n")
     (info / "entry_points.txt").write_text(
-        "[bbw_mj.controllers]\nhold = bbwplug:HoldValve\nbroken = bbwplug.nothere:Missing\n")
+        "[bbw_mj.controllers]\nhold = bbwplug:HoldValve\nbroken = bbwplug.nothere:Missing\n"
+        "twin = bbwplug:HoldValve\npid = bbwplug:HoldValve\n")
+    other = site / "otherplug-2.0.dist-info"           # a second distribution: a name clash
+    other.mkdir()
+    (other / "METADATA").write_text("Metadata-Version: 2.1\nName: otherplug\nVersion: 2.0\n")
+    (other / "entry_points.txt").write_text("[bbw_mj.controllers]\ntwin = bbwplug:HoldValve\n")
     return site
 
 
@@ -185,10 +190,17 @@ def test_entry_point_plugin_found_and_a_broken_one_named(tmp_path):
     assert "'broken'" in line and "broken = bbwplug.nothere:Missing" in line
     assert "bbwplug 0.1" in line and "ModuleNotFoundError" in line
 
+    r = cli("run", "--controller", "twin", "--duration", "0.01", "--no-plots", "--out", "t",
+            cwd=tmp_path, env=env)
+    assert r.returncode == 2
+    line, = r.stderr.strip().splitlines()
+    assert "two installed plug-ins have this name" in line
+    assert "bbwplug 0.1" in line and "otherplug 2.0" in line
+
     r = cli("controllers", cwd=tmp_path, env=env)        # other commands still work
     assert r.returncode == 0, r.stderr
     assert "hold" in r.stdout and "Holds the valve" in r.stdout and "broken" in r.stdout
-    assert "pid" in r.stdout
+    assert "not used: the built-in controller of that name comes first" in r.stdout
 
 
 def _error(spec, *, build=False, **options) -> str:
