@@ -4,8 +4,8 @@ Run: ``python benchmarks/bench_performance.py [--duration 0.3] [--repeat 3] [--m
 Prints, side by side in one process, on the reference fast-apply run at the
 default settings (the model's physics step, 10 µs, and 10 kHz control):
 
-(a) the bare compiled model stepped by MuJoCo, no Python callbacks
-(b) with the hydraulic callbacks only (valve held)
+(a) the bare compiled model stepped by MuJoCo (``mj_step``), no hydraulics
+(b) with the hydraulics only, between ``mj_step1`` and ``mj_step2`` (valve held)
 (c) the full closed loop (sensors, reference, controller), no log
 (d) the full loop with MCAP logging
 
@@ -40,8 +40,9 @@ from bbw_mj.loop.channels import CHANNELS  # noqa: E402
 from bbw_mj.loop.simulate import simulate  # noqa: E402
 from bbw_mj.params.scenarios import BUILTIN  # noqa: E402
 from bbw_mj.params.testbed import load_testbed  # noqa: E402
-from bbw_mj.rig.plant import HydraulicCylinder, hydraulics_installed  # noqa: E402
+from bbw_mj.rig.accessor import Rig  # noqa: E402
 from bbw_mj.rig.spec import build_model  # noqa: E402
+from bbw_mj.rig.stepping import steps_with_sensors  # noqa: E402
 from bbw_mj.controllers.feedback_linearization import FeedbackLinearizingController  # noqa: E402
 
 
@@ -57,14 +58,15 @@ def per_step_bare(tb, n):
 def per_step_hydraulics(tb, n):
     model = build_model(tb)
     data = mujoco.MjData(model)
-    plant = HydraulicCylinder(model, tb)
-    with hydraulics_installed(plant, data=data):
-        mujoco.mj_resetDataKeyframe(model, data, 0)
-        data.ctrl[0] = 0.05
-        t0 = time.perf_counter()
-        for _ in range(n // 80):
-            mujoco.mj_step(model, data, nstep=80)
-        return (time.perf_counter() - t0) / (n // 80 * 80) * 1e6
+    rig = Rig(model, data, tb)
+    mujoco.mj_resetDataKeyframe(model, data, 0)
+    physics = rig.physics()
+    data.ctrl[0] = 0.05
+    steps_with_sensors(physics, 1)
+    t0 = time.perf_counter()
+    for _ in range(n // 80):
+        steps_with_sensors(physics, 80)
+    return (time.perf_counter() - t0) / (n // 80 * 80) * 1e6
 
 
 def per_step_loop(tb, duration, log: bool, compiled: bool = True, physics_step=None):
@@ -203,7 +205,7 @@ def main():
     print(f"fast-apply, first {args.duration:g} s, physics step {rc.timing.physics_step * 1e6:g} µs, "
           f"control {1 / rc.timing.control_period:g} Hz")
     print(f"  (a) bare MuJoCo step            {a:8.2f} µs/step")
-    print(f"  (b) + hydraulic callbacks       {b:8.2f} µs/step   (b)/(a) = {b / a:5.2f}")
+    print(f"  (b) + hydraulic step           {b:8.2f} µs/step   (b)/(a) = {b / a:5.2f}")
     print(f"  (c) full closed loop, compiled  {c:8.2f} µs/step   (c)/(a) = {c / a:5.2f}  (target <= 1.3)")
     print(f"  (d) closed loop + MCAP log      {d:8.2f} µs/step   (d)/(a) = {d / a:5.2f}  (target <= 1.5)")
     print(f"  (c') the same loop in Python    {cp:8.2f} µs/step   (c')/(a) = {cp / a:5.2f}  "
@@ -215,7 +217,7 @@ def main():
     n_sub = rc.timing.substeps
     total = d * n_sub
     parts = [("MuJoCo's step, bare (mechanics, loop closure, friction)", a * n_sub),
-             ("hydraulic callbacks", (b - a) * n_sub),
+             ("hydraulic step", (b - a) * n_sub),
              ("compiled chain: sensors, reference, controller, metrics, records", (c - b) * n_sub),
              ("MCAP logging (/sample and /controller, CDR, in Python)", (d - c) * n_sub)]
     print(f"  where the time goes, per {rc.timing.control_period * 1e6:g} µs control period "

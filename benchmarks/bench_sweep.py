@@ -36,15 +36,12 @@ from bbw_mj.studies.sweep.runner import run_sweep
 
 
 def _warm(seconds: float = 0.0) -> int:
-    """Import what a case needs, compile the native callbacks and load the compiled loop
-    (a 2 ms run; about 0.7 s once per process), then hold the worker (so each worker gets one)."""
+    """Import what a case needs and load the compiled loop and physics (a 2 ms run; about
+    0.7 s once per process), then hold the worker (so each worker gets one)."""
     import os
 
     import bbw_mj.loop.channels  # noqa: F401
     import bbw_mj.controllers.feedback_linearization  # noqa: F401
-    from bbw_mj.rig import plant_native
-    if plant_native.available():
-        plant_native.callbacks()            # compiles them once per process
     from bbw_mj import RunSpec, load_feel_profile, load_scenario, load_testbed
     RunSpec.for_setting(load_testbed("reference"), load_feel_profile("conventional"),
                         load_scenario("fast-apply"), duration=0.002).simulate(record=False)

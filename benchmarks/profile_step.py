@@ -6,8 +6,8 @@ Run: ``python benchmarks/profile_step.py [--steps 20000] [--repeat 5]``.
    reference run's physics (valve open, pad pushed, hydraulics compiled), with a
    ``time.perf_counter`` timer callback (its own cost inflates every stage alike:
    read the shares, not the absolute numbers).
-2. **Ablation**: µs per step of the bare step (compiled hydraulics installed, no
-   controller) with one part of the model disabled at a time (frictionloss,
+2. **Ablation**: µs per step of the bare step (mj_step1, the compiled hydraulics,
+   mj_step2; no controller) with one part of the model disabled at a time (frictionloss,
    equality, joint limits, sensors): the cost of each part, best of ``--repeat``.
 3. **Options**: µs per step and the change of a closed-loop run (fast-apply, first
    0.3 s, feedback linearization at 10 kHz) for solver options that keep the
@@ -28,9 +28,9 @@ from bbw_mj.feel.profile import load_feel_profile
 from bbw_mj.loop.simulate import simulate
 from bbw_mj.params.scenarios import load_scenario
 from bbw_mj.params.testbed import load_testbed
-from bbw_mj.rig.native import function_address, step_n
-from bbw_mj.rig.plant import HydraulicCylinder, hydraulics_installed
+from bbw_mj.rig.accessor import Rig
 from bbw_mj.rig.spec import build_spec
+from bbw_mj.rig.stepping import steps_with_sensors as _steps
 from bbw_mj.controllers.registry import make_controller
 
 #: Options that do not change the model's physics, only how MuJoCo solves it.
@@ -68,43 +68,41 @@ def _model(testbed, options: dict | None = None, disable: int = 0):
     return model
 
 
-def _warm(model, data, plant):
-    mujoco.mj_resetDataKeyframe(model, data, 0)
-    mujoco.mj_forward(model, data)
-    data.ctrl[plant.actuator_id] = -0.2
+def _warm(model, testbed):
+    data = mujoco.MjData(model)
+    rig = Rig(model, data, testbed)
+    rig.reset_to_rest()
+    data.ctrl[rig.plant.actuator_id] = -0.2
     pad = model.body("pad").id
     data.xfrc_applied[pad, 0] = 200.0
+    return data, rig.physics()
 
 
 def bare_step_us(testbed, steps: int, variants: dict, repeat: int, *, disable: bool) -> dict:
-    """Best µs per mj_step of each variant (compiled hydraulics, compiled caller: no Python
-    per step), measured in interleaved rounds so that a load change hits every variant."""
-    fn = np.uint64(function_address("mj_step"))
+    """Best µs per physics step of each variant (compiled hydraulics, compiled caller: no
+    Python per step), measured in interleaved rounds so that a load change hits every variant."""
     models = {k: _model(testbed, None if disable else v, v if disable else 0)
               for k, v in variants.items()}
     best = dict.fromkeys(variants, np.inf)
     for _ in range(repeat):
         for label, model in models.items():
-            data = mujoco.MjData(model)
-            plant = HydraulicCylinder(model, testbed)
-            with hydraulics_installed(plant, data=data):
-                _warm(model, data, plant)
-                t0 = time.perf_counter()
-                step_n(fn, np.uint64(model._address), np.uint64(data._address), steps)
-                best[label] = min(best[label], (time.perf_counter() - t0) / steps * 1e6)
+            data, physics = _warm(model, testbed)
+            _steps(physics, 1)
+            t0 = time.perf_counter()
+            _steps(physics, steps)
+            best[label] = min(best[label], (time.perf_counter() - t0) / steps * 1e6)
     return best
 
 
 def timer_shares(testbed, steps: int) -> dict[str, float]:
-    """Share of each MuJoCo timer stage in the step (with a Python timer callback)."""
+    """Share of each MuJoCo timer stage in the step (with a Python timer callback; the
+    timers count from the warm-up's reset)."""
     model = _model(testbed)
-    data = mujoco.MjData(model)
-    plant = HydraulicCylinder(model, testbed)
+    data, physics = _warm(model, testbed)
+    _steps(physics, 1)
     mujoco.set_mjcb_time(time.perf_counter)
     try:
-        with hydraulics_installed(plant, data=data):
-            _warm(model, data, plant)
-            mujoco.mj_step(model, data, nstep=steps)
+        _steps(physics, steps)
     finally:
         mujoco.set_mjcb_time(None)
     total = data.timer[mujoco.mjtTimer.mjTIMER_STEP].duration

@@ -44,16 +44,22 @@
   </worldbody>
 
   <actuator>
-    <!-- Same actuator as the rig: act = [p1, p2] (+ spool), ctrl = U. -->
-    <general name="cylinder" joint="piston_slide" dyntype="user" actdim="2"
-             gaintype="fixed" gainprm="0" biastype="user"
-             ctrllimited="true" ctrlrange="-1 1" actlimited="false"/>
+    <!-- Same actuators as the rig (models/testbed.xml): ctrl of cylinder = U,
+         ctrl of piston_force = p1 A1 - p2 A2, activations of chamber_1,
+         chamber_2 = [p1, p2] (+ spool_position, spool_velocity). -->
+    <general name="cylinder" joint="piston_slide" gainprm="0"
+             ctrllimited="true" ctrlrange="-1 1"/>
+    <motor name="piston_force" joint="piston_slide" ctrllimited="false"/>
+    <general name="chamber_1" joint="piston_slide" dyntype="integrator" gainprm="0"
+             ctrllimited="false" actlimited="false"/>
+    <general name="chamber_2" joint="piston_slide" dyntype="integrator" gainprm="0"
+             ctrllimited="false" actlimited="false"/>
   </actuator>
 
   <sensor>
     <jointpos name="piston_position" joint="piston_slide"/>
     <jointvel name="piston_velocity" joint="piston_slide"/>
-    <actuatorfrc name="cylinder_force" actuator="cylinder"/>
+    <actuatorfrc name="cylinder_force" actuator="piston_force"/>
   </sensor>
 
   <keyframe>

@@ -109,14 +109,24 @@
   </equality>
 
   <actuator>
-    <!-- The hydraulic cylinder on the piston slide. Its activation states are
-         the chamber pressures [p1, p2] in Pa (actdim 4 adds the spool position
-         and velocity when spool dynamics are on); bbw_mj/rig/plant.py integrates
-         them (mjcb_act_dyn) and returns the force p1 A1 - p2 A2 (mjcb_act_bias).
-         ctrl = valve command U in [-1, 1]. -->
-    <general name="cylinder" joint="piston_slide" dyntype="user" actdim="2"
-             gaintype="fixed" gainprm="0" biastype="user"
-             ctrllimited="true" ctrlrange="-1 1" actlimited="false"/>
+    <!-- The hydraulic cylinder on the piston slide, as plain actuators that
+         bbw_mj/rig/plant.py drives between MuJoCo's mj_step1 and mj_step2
+         (no callbacks; docs/numerics.md):
+         - cylinder: ctrl = valve command U in [-1, 1]; no force, no state.
+         - piston_force: ctrl = the step's force p1 A1 - p2 A2 in N (eq. 2),
+           written by the plant each step; sensor cylinder_force reads it.
+         - chamber_1, chamber_2: activations = chamber pressures p1, p2 in Pa
+           (the plant writes each step's new values; ctrl stays 0, so MuJoCo's
+           integrator leaves them as written).  With spool dynamics
+           bbw_mj.rig.spec appends spool_position and spool_velocity (the spool
+           position x and its rate), contiguous after p2. -->
+    <general name="cylinder" joint="piston_slide" gainprm="0"
+             ctrllimited="true" ctrlrange="-1 1"/>
+    <motor name="piston_force" joint="piston_slide" ctrllimited="false"/>
+    <general name="chamber_1" joint="piston_slide" dyntype="integrator" gainprm="0"
+             ctrllimited="false" actlimited="false"/>
+    <general name="chamber_2" joint="piston_slide" dyntype="integrator" gainprm="0"
+             ctrllimited="false" actlimited="false"/>
   </actuator>
 
   <sensor>
@@ -127,7 +137,7 @@
     <!-- Strain gauge in the pad: 3-axis force in the pedal_pad site frame;
          x is the pad force perpendicular to the lever. -->
     <force name="pad_force" site="pedal_pad"/>
-    <actuatorfrc name="cylinder_force" actuator="cylinder"/>
+    <actuatorfrc name="cylinder_force" actuator="piston_force"/>
   </sensor>
 
   <keyframe>

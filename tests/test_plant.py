@@ -14,7 +14,7 @@ from bbw_mj.errors import BbwError
 from bbw_mj.loop.open_loop import run_open_loop
 from bbw_mj.physics import hydraulics as hy
 from bbw_mj.physics.kinematics import LeverKinematics
-from bbw_mj.rig.plant import HydraulicCylinder, PlantConfigError, hydraulics_installed
+from bbw_mj.rig.plant import HydraulicCylinder, PlantConfigError
 from bbw_mj.rig.spec import build_bench_spec, build_model, build_spec
 
 LOAD_MASS = 5.0  # kg on the bench, on top of m_piston
@@ -182,14 +182,17 @@ def test_oil_column_converges_at_second_order(reference_testbed):
     assert d1 / d2 > 3.5, (d1, d2)
 
 
-def test_callbacks_restored_and_two_models(reference_testbed):
+def test_no_callback_and_two_models(reference_testbed):
+    """The hydraulics install no MuJoCo callback: a foreign one stays in place and is
+    never called, and two models stepped interleaved give each one's run alone."""
+    from bbw_mj.rig import stepping
     tb = reference_testbed
+    calls = []
 
     def sentinel_dyn(m, d, i):
+        calls.append(i)
         return 0.0
 
-    # Models are compiled with no Python callback installed: MuJoCo's compiler
-    # runs the physics pipeline once and the bindings cannot call back then.
     rig = build_model(tb)
     bench = build_bench_spec(tb).compile()
     solo = run_open_loop(tb, 200 * rig.opt.timestep, lambda t: 0.5, lambda t: 0.0,
@@ -200,19 +203,41 @@ def test_callbacks_restored_and_two_models(reference_testbed):
         da, db = mujoco.MjData(rig), mujoco.MjData(bench)
         for m, d in ((rig, da), (bench, db)):
             mujoco.mj_resetDataKeyframe(m, d, 0)
-        with hydraulics_installed(a):
-            with hydraulics_installed(b):
-                for _ in range(200):
-                    da.ctrl[0] = db.ctrl[0] = 0.5
-                    mujoco.mj_step(rig, da)
-                    mujoco.mj_step(bench, db)
-            assert mujoco.get_mjcb_act_dyn() is not sentinel_dyn
-        assert mujoco.get_mjcb_act_dyn() is sentinel_dyn
+        pa = stepping.physics_of(rig, da, a) if a.native else None
+        pb = stepping.physics_of(bench, db, b) if b.native else None
+        stepping.run_forward(pa, a, da)
+        stepping.run_forward(pb, b, db)
+        for _ in range(200):
+            da.ctrl[a.actuator_id] = db.ctrl[b.actuator_id] = 0.5
+            stepping.run_steps(pa, a, da, 1)
+            stepping.run_steps(pb, b, db, 1)
+        assert mujoco.get_mjcb_act_dyn() is sentinel_dyn and calls == []
         # Each model alone gives the same result as both interleaved.
-        assert da.act[0] == pytest.approx(solo.p1[-1], rel=1e-12)
-        assert db.act[0] != pytest.approx(da.act[0], rel=1e-6)  # they really differ
+        assert da.act[a.act_adr] == solo.p1[-1]
+        assert db.act[b.act_adr] != pytest.approx(da.act[a.act_adr], rel=1e-6)  # they differ
     finally:
         mujoco.set_mjcb_act_dyn(None)
+
+
+def test_force_actuator_carries_the_piston_force(reference_testbed):
+    """After a step the piston-force actuator holds p1·A1 − p2·A2 of the step's start
+    (eq. 2), the cylinder_force sensor reads it, and the other actuators add nothing."""
+    from bbw_mj.rig.accessor import Rig
+    model = build_model(reference_testbed)
+    data = mujoco.MjData(model)
+    rig = Rig(model, data, reference_testbed)
+    rig.reset_to_rest()
+    plant = rig.plant
+    data.ctrl[plant.actuator_id] = 0.4
+    for _ in range(5):
+        p1, p2 = plant.pressures(data)
+        rig.step_period(1)
+        force = p1 * plant.A1 - p2 * plant.A2
+        assert plant.force == force == data.ctrl[plant.force_ctrl]
+        assert data.actuator_force[plant.force_ctrl] == force
+        assert data.sensor("cylinder_force").data[0] == force
+        assert data.qfrc_actuator[plant.dof_adr] == force
+    assert not np.any(np.delete(data.actuator_force, plant.force_ctrl))
 
 
 def test_rk4_refused(reference_testbed):
@@ -223,10 +248,25 @@ def test_rk4_refused(reference_testbed):
     assert issubclass(PlantConfigError, BbwError)
 
 
-def test_actdim_mismatch_refused(reference_testbed):
-    model = build_model(reference_testbed)
-    with pytest.raises(PlantConfigError, match="actdim"):
-        HydraulicCylinder(model, reference_testbed.replace(**{"valve.spool_dynamics": True}))
+def test_spool_mismatch_refused(reference_testbed):
+    spool = reference_testbed.replace(**{"valve.spool_dynamics": True})
+    with pytest.raises(PlantConfigError, match="spool_position"):
+        HydraulicCylinder(build_model(reference_testbed), spool)
+    with pytest.raises(PlantConfigError, match="spool"):
+        HydraulicCylinder(build_model(spool), reference_testbed)
+
+
+def test_actuators_checked(reference_testbed):
+    """A model whose chamber actuator has a gain (it would push the piston with p1) or
+    whose valve actuator is unlimited is refused, naming the actuator."""
+    spec = build_spec(reference_testbed)
+    spec.actuator("chamber_1").gainprm = [1.0] + [0.0] * 9
+    with pytest.raises(PlantConfigError, match="chamber_1.*fixed gain 0"):
+        HydraulicCylinder(spec.compile(), reference_testbed)
+    spec = build_spec(reference_testbed)
+    spec.actuator("cylinder").ctrllimited = mujoco.mjtLimited.mjLIMITED_FALSE
+    with pytest.raises(PlantConfigError, match="'cylinder'.*ctrllimited"):
+        HydraulicCylinder(spec.compile(), reference_testbed)
 
 
 # -- options beyond the paper --------------------------------------------------

@@ -122,27 +122,22 @@ def test_sensors_in_the_last_substep_only_change_nothing(reference_testbed):
     state and the sensors read at the sample are those of computing them every step."""
     import mujoco
 
-    from bbw_mj.rig.plant import HydraulicCylinder, hydraulics_installed
+    from bbw_mj.rig.accessor import Rig
     from bbw_mj.rig.spec import build_model
+    from bbw_mj.rig.stepping import steps_with_sensors
     model = build_model(reference_testbed)
     runs = []
     for skip in (False, True):
         data = mujoco.MjData(model)
-        plant = HydraulicCylinder(model, reference_testbed)
-        flags = int(model.opt.disableflags)
-        with hydraulics_installed(plant, data=data):
-            mujoco.mj_resetDataKeyframe(model, data, 0)
-            mujoco.mj_forward(model, data)
-            data.xfrc_applied[model.body("pad").id, 0] = 150.0
-            for k in range(40):                     # 40 periods of 10 steps
-                data.ctrl[plant.actuator_id] = -0.3 if k < 20 else 0.2
-                if skip:
-                    model.opt.disableflags = flags | int(mujoco.mjtDisableBit.mjDSBL_SENSOR)
-                    mujoco.mj_step(model, data, nstep=9)
-                    model.opt.disableflags = flags
-                    mujoco.mj_step(model, data)
-                else:
-                    mujoco.mj_step(model, data, nstep=10)
+        rig = Rig(model, data, reference_testbed)
+        rig.reset_to_rest()
+        data.xfrc_applied[model.body("pad").id, 0] = 150.0
+        for k in range(40):                     # 40 periods of 10 steps
+            data.ctrl[rig.plant.actuator_id] = -0.3 if k < 20 else 0.2
+            if skip:
+                rig.step_period(10)
+            else:
+                steps_with_sensors(rig.physics(), 10)
         runs.append(data)
     a, b = runs
     for name in ("qpos", "qvel", "act", "qacc", "sensordata", "efc_force"):

@@ -107,8 +107,8 @@ USER_UPDATE_TYPE = types.FunctionType(UPDATE_SIGNATURE)
 #: Outcomes of a chunk (the first element :func:`run_samples` returns).
 CHUNK_DONE, RUN_DONE, DIVERGED, BAD_COMMAND, BAD_FORCE = range(5)
 
-#: Columns of the plant state the compiled hydraulic callbacks write
-#: (bbw_mj.rig.plant_native.STATE_FIELDS: force, q1, q2, q_leak, opening, cavitation).
+#: Columns of the plant's state (bbw_mj.rig.plant_layout.STATE_FIELDS: force, q1, q2,
+#: q_leak, opening, cavitation).
 PLANT_Q1, PLANT_Q2, PLANT_OPENING = 1, 2, 4
 
 
@@ -257,7 +257,7 @@ class CompiledLoop:
     @classmethod
     def of(cls, *, model, data, rig, plant, controller, refgen, sensors, sensor_config,
            scenario, metrics_sink, timing, n_samples, record_terms: bool):
-        """The compiled loop of a run, or None (call inside ``hydraulics_installed``).
+        """The compiled loop of a run, or None.
         A CompiledController's functions are compiled and checked here (its
         :meth:`~bbw_mj.controllers.base.CompiledController.compiled_functions` raises)."""
         from bbw_mj.physics.kinematics import LeverKinematics
@@ -267,7 +267,7 @@ class CompiledLoop:
         kinds = {FeedbackLinearizingController: FEEDBACK_LINEARIZATION, PidController: PID,
                  OpenLoopValve: OPEN_LOOP}
         kind = kinds.get(type(controller))
-        plant_state = getattr(plant, "_native_state", None)
+        plant_state = plant.state if plant.native else None
         if kind is None and isinstance(controller, CompiledController):
             kind = USER
         if (kind is None or plant_state is None or not isinstance(refgen.kin, LeverKinematics)

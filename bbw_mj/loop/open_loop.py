@@ -15,8 +15,9 @@ import mujoco
 import numpy as np
 
 from bbw_mj.params.testbed import Testbed
+from bbw_mj.rig import stepping
 from bbw_mj.rig.accessor import Rig
-from bbw_mj.rig.plant import HydraulicCylinder, hydraulics_installed
+from bbw_mj.rig.plant import HydraulicCylinder
 from bbw_mj.rig.spec import build_bench_spec, build_spec
 
 
@@ -70,8 +71,12 @@ def run_open_loop(testbed: Testbed, duration: float, valve: Callable[[float], fl
         spec = build_spec(testbed, timestep=timestep)
     model = spec.compile()
     data = mujoco.MjData(model)
-    plant = HydraulicCylinder(model, testbed)
     rig = None if bench else Rig(model, data, testbed)
+    plant = HydraulicCylinder(model, testbed) if bench else rig.plant
+    if rig is not None:
+        physics = rig.physics() if plant.native else None
+    else:
+        physics = stepping.physics_of(model, data, plant) if plant.native else None
     n = int(round(duration / model.opt.timestep))
     m_rec = n // record_every + 1
     rec = {k: np.empty(m_rec) for k in ("time", "s_k", "v_k", "p1", "p2", "q1", "q2", "valve")}
@@ -80,43 +85,43 @@ def run_open_loop(testbed: Testbed, duration: float, valve: Callable[[float], fl
         rec["gap"] = np.empty(m_rec)
     qa, da, aa = plant.qpos_adr, plant.dof_adr, plant.act_adr
     pedal_qpos = None if rig is None else rig.index.pedal_qpos
-    with hydraulics_installed(plant, data=data):
-        adjust = None if init is None else lambda: init(model, data, plant)
+    adjust = None if init is None else lambda: init(model, data, plant)
+    if rig is not None:
+        rig.reset_to_rest(adjust)
+    else:   # the bench: same keyframe name, no pedal
+        mujoco.mj_resetDataKeyframe(model, data, model.key("rest").id)
+        plant.state[:] = 0.0
+        if adjust is not None:
+            adjust()
+        stepping.run_forward(physics, plant, data)
+    j = 0
+
+    def record():
+        rec["time"][j] = data.time
+        rec["s_k"][j] = data.qpos[qa]
+        rec["v_k"][j] = data.qvel[da]
+        rec["p1"][j] = data.act[aa]
+        rec["p2"][j] = data.act[aa + 1]
+        rec["q1"][j] = plant.q1
+        rec["q2"][j] = plant.q2
+        rec["valve"][j] = plant.valve_opening
         if rig is not None:
-            rig.reset_to_rest(adjust)
-        else:   # the bench: same keyframe name, no pedal
-            mujoco.mj_resetDataKeyframe(model, data, model.key("rest").id)
-            if adjust is not None:
-                adjust()
-            mujoco.mj_forward(model, data)
-        j = 0
+            rec["phi"][j] = data.qpos[pedal_qpos]
+            rec["gap"][j] = rig.loop_gap()
 
-        def record():
-            rec["time"][j] = data.time
-            rec["s_k"][j] = data.qpos[qa]
-            rec["v_k"][j] = data.qvel[da]
-            rec["p1"][j] = data.act[aa]
-            rec["p2"][j] = data.act[aa + 1]
-            rec["q1"][j] = plant.q1
-            rec["q2"][j] = plant.q2
-            rec["valve"][j] = plant.valve_opening
-            if rig is not None:
-                rec["phi"][j] = data.qpos[pedal_qpos]
-                rec["gap"][j] = rig.loop_gap()
-
-        record()
-        dt = model.opt.timestep
-        for i in range(1, n + 1):
-            # Inputs at the step's midpoint: a switch at t_s acts from the first
-            # step starting at t_s, free of floating-point jitter in data.time.
-            t = (i - 0.5) * dt
-            data.ctrl[plant.actuator_id] = valve(t)
-            if rig is not None and pad_force is not None:
-                rig.apply_pad_force(pad_force(t))
-            mujoco.mj_step(model, data)
-            if i % record_every == 0:
-                j += 1
-                record()
+    record()
+    dt = model.opt.timestep
+    for i in range(1, n + 1):
+        # Inputs at the step's midpoint: a switch at t_s acts from the first
+        # step starting at t_s, free of floating-point jitter in data.time.
+        t = (i - 0.5) * dt
+        data.ctrl[plant.actuator_id] = valve(t)
+        if rig is not None and pad_force is not None:
+            rig.apply_pad_force(pad_force(t))
+        stepping.run_steps(physics, plant, data, 1)
+        if i % record_every == 0:
+            j += 1
+            record()
     warnings = int(sum(w.number for w in data.warning))
     return OpenLoopResult(rec["time"][:j + 1], rec["s_k"][:j + 1], rec["v_k"][:j + 1],
                           rec["p1"][:j + 1], rec["p2"][:j + 1], rec["q1"][:j + 1],

@@ -6,10 +6,11 @@ valve command U [1] and the driver's force on the pad F [N], both held over one
 communication step, and reads the outputs at its end.  It runs what the closed loop
 runs between two control samples (:func:`bbw_mj.loop.compiled.run_samples`): U into
 the cylinder actuator's ``ctrl``, the push on the pad perpendicular to the lever as it
-stands at the step's start (:func:`bbw_mj.rig.accessor.push_pad`), MuJoCo's steps with
-the compiled hydraulic callbacks (:func:`bbw_mj.rig.plant.hydraulics_installed`), and
-the state check (:func:`bbw_mj.rig.accessor.state_code`), so a run fed the loop's
-commands and forces gives the loop's trajectory.
+stands at the step's start (:func:`bbw_mj.rig.accessor.push_pad`), the physics steps
+with the hydraulics between MuJoCo's ``mj_step1`` and ``mj_step2``
+(:meth:`bbw_mj.rig.accessor.Rig.step_period`), and the state check
+(:func:`bbw_mj.rig.accessor.state_code`), so a run fed the loop's commands and forces
+gives the loop's trajectory.
 """
 
 from __future__ import annotations
@@ -24,7 +25,6 @@ from bbw_mj.loop.timing import substeps_per_period
 from bbw_mj.params.testbed import Testbed
 from bbw_mj.rig.accessor import STATE_OK, Rig, state_code
 from bbw_mj.rig.mj_warnings import collected_warnings
-from bbw_mj.rig.plant import HydraulicCylinder, hydraulics_installed
 from bbw_mj.rig.spec import build_spec
 
 #: The outputs of :meth:`PlantStepper.outputs`, with their SI units.
@@ -37,8 +37,8 @@ class PlantStepper:
     """The testbed's rig, advanced by communication steps of held inputs.
 
     ``physics_step`` s (default: the model's) must divide each communication step into
-    whole steps.  Use as a context manager, or call :meth:`close`: the hydraulic
-    callbacks are installed from construction to close.
+    whole steps.  Use as a context manager, or call :meth:`close`: MuJoCo's warnings
+    are collected for the stepper from construction to close.
     """
 
     def __init__(self, testbed: Testbed, physics_step: float | None = None):
@@ -47,11 +47,9 @@ class PlantStepper:
         self.physics_step = float(self.model.opt.timestep)
         self.data = mujoco.MjData(self.model)
         self.rig = Rig(self.model, self.data, testbed)
-        self.plant = HydraulicCylinder(self.model, testbed)
+        self.plant = self.rig.plant
         self._messages: list[str] = []
-        self._hydraulics = hydraulics_installed(self.plant, data=self.data)
         self._warnings = collected_warnings(self._messages)
-        self._hydraulics.__enter__()
         self._warnings.__enter__()
         self.time = 0.0
         self.physics_steps = 0
@@ -66,11 +64,10 @@ class PlantStepper:
         self.time, self.physics_steps = 0.0, 0
 
     def close(self) -> None:
-        """Remove the hydraulic callbacks (idempotent)."""
-        if self._hydraulics is not None:
+        """Stop collecting MuJoCo's warnings; no step after (idempotent)."""
+        if self._warnings is not None:
             self._warnings.__exit__(None, None, None)
-            self._hydraulics.__exit__(None, None, None)
-            self._hydraulics = None
+            self._warnings = None
 
     def __enter__(self) -> "PlantStepper":
         return self
@@ -84,7 +81,7 @@ class PlantStepper:
         ``valve_command`` (in [−1, 1]) and the pad pushed with ``driver_force`` N, both
         held.  A bad input is a ParameterError (nothing is stepped); a non-physical state
         a SimulationDiverged with the time and the state."""
-        if self._hydraulics is None:
+        if self._warnings is None:
             raise ParameterError("plant", "closed", "an open plant", "step after close")
         try:
             substeps = substeps_per_period(duration, self.physics_step)
@@ -99,7 +96,7 @@ class PlantStepper:
         rig, data = self.rig, self.data
         data.ctrl[self.plant.actuator_id] = valve_command
         rig.apply_pad_force(driver_force)
-        mujoco.mj_step(self.model, data, nstep=substeps)
+        rig.step_period(substeps)
         self.physics_steps += substeps
         self.time = self.physics_steps * self.physics_step
         code = state_code(rig.warning_addresses, data.act, data.qpos, data.qvel,

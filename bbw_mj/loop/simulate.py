@@ -40,7 +40,6 @@ from bbw_mj.params.testbed import Testbed
 from bbw_mj.physics.kinematics import LeverKinematics
 from bbw_mj.rig.accessor import Rig
 from bbw_mj.rig.mj_warnings import collected_warnings, warning_counts
-from bbw_mj.rig.plant import HydraulicCylinder, hydraulics_installed
 from bbw_mj.rig.sensors import Sensors
 from bbw_mj.rig.spec import build_spec
 
@@ -156,7 +155,7 @@ def simulate(testbed: Testbed, profile, scenario: Scenario, controller, *,
     data = mujoco.MjData(model)
     rig = Rig(model, data, testbed)
     idx = rig.index
-    plant = HydraulicCylinder(model, testbed)
+    plant = rig.plant
     ctrl_model = controller_testbed or getattr(controller, "model", None) or testbed
     kin_ctrl = LeverKinematics.from_testbed(ctrl_model)
     refgen = ReferenceGenerator(profile, kin_ctrl, control_period, **(reference_filter or {}))
@@ -191,13 +190,10 @@ def simulate(testbed: Testbed, profile, scenario: Scenario, controller, *,
     status, message = "ok", ""
     k = 0
     half_period = 0.5 * control_period
-    opt = model.opt
-    flags = int(opt.disableflags)
-    flags_without_sensors = flags | int(mujoco.mjtDisableBit.mjDSBL_SENSOR)
     wall_physics, wall_start = 0.0, perf_counter()
     mj_messages: list[str] = []          # MuJoCo's warnings, never MUJOCO_LOG.TXT
     try:
-        with hydraulics_installed(plant, data=data), collected_warnings(mj_messages):
+        with collected_warnings(mj_messages):
             rig.reset_to_rest(None if init is None else lambda: init(model, data, plant))
             refgen.reset(0.0)
             compiled_loop = None if not compiled else CompiledLoop.of(
@@ -284,11 +280,7 @@ def simulate(testbed: Testbed, profile, scenario: Scenario, controller, *,
                     # bit; the force sensor's pass is ~8 % of a step, docs/performance.md).
                     apply_pad_force(scenario.force_at(t + half_period))
                     w0 = perf_counter()
-                    if n_sub > 1:
-                        opt.disableflags = flags_without_sensors
-                        mujoco.mj_step(model, data, nstep=n_sub - 1)
-                        opt.disableflags = flags
-                    mujoco.mj_step(model, data)
+                    rig.step_period(n_sub)
                     wall_physics += perf_counter() - w0
                     check_state(t + control_period)
     except SimulationDiverged as err:

@@ -10,7 +10,6 @@ the fixed MjData arrays at construction.
 
 from __future__ import annotations
 
-import ctypes
 import math
 from dataclasses import dataclass
 from typing import Callable
@@ -22,8 +21,9 @@ import numpy as np
 from bbw_mj.errors import SimulationDiverged
 from bbw_mj.jit import jit
 from bbw_mj.params.testbed import Testbed
-from bbw_mj.rig.native import (EFC_FORCE, EFC_ID, EFC_N, EFC_TYPE, as_pointer, efc_offsets,
-                               warning_number_address)
+from bbw_mj.rig.native import (EFC_FORCE, EFC_ID, EFC_N, EFC_TYPE, as_pointer, check_layout,
+                               efc_addresses, warning_addresses)
+from bbw_mj.rig.plant import HydraulicCylinder
 
 
 @dataclass(frozen=True)
@@ -45,7 +45,7 @@ class RigIndex:
     sensor_piston_position: int
     sensor_piston_velocity: int
     sensor_pad_force: int
-    cylinder_act: int      #: first activation of actuator ``cylinder`` (p1; p2 follows)
+    cylinder_act: int      #: the first chamber activation (p1 of ``chamber_1``; p2 follows)
 
     @classmethod
     def of(cls, model: mujoco.MjModel) -> "RigIndex":
@@ -65,7 +65,7 @@ class RigIndex:
                    model.key("rest").id,
                    sens("pedal_angle"), sens("piston_position"),
                    sens("piston_velocity"), sens("pad_force"),
-                   int(model.actuator_actadr[model.actuator("cylinder").id]))
+                   int(model.actuator_actadr[model.actuator("chamber_1").id]))
 
 
 _FRICTION_DOF = int(mujoco.mjtConstraint.mjCNSTR_FRICTION_DOF)
@@ -94,19 +94,18 @@ def push_pad(xfrc, site_xmat, pad_body, pad_site, force_N):
 
 
 @jit
-def seal_friction_force(data_address, efc, qfrc_damper, dof):
+def seal_friction_force(efc, qfrc_damper, dof):
     """Seal friction on the piston along +s_k in the last step, N (eq. 3 in the plant):
     joint damping plus the frictionloss constraint force of ``dof`` (efc rows read
-    through the offsets of :func:`bbw_mj.rig.native.efc_offsets`)."""
+    through the addresses of :func:`bbw_mj.rig.native.efc_addresses`)."""
     force = qfrc_damper[dof]
-    base = np.uint64(data_address)
-    n = numba.carray(as_pointer(base + np.uint64(efc[EFC_N])), (1,), np.int32)[0]
+    n = numba.carray(as_pointer(efc[EFC_N]), (1,), np.int32)[0]
     if n > 0:
-        heads = numba.carray(as_pointer(base + np.uint64(efc[EFC_TYPE])), (1,), np.uint64)
+        heads = numba.carray(as_pointer(efc[EFC_TYPE]), (1,), np.uint64)
         types = numba.carray(as_pointer(heads[0]), (n,), np.int32)
-        heads = numba.carray(as_pointer(base + np.uint64(efc[EFC_ID])), (1,), np.uint64)
+        heads = numba.carray(as_pointer(efc[EFC_ID]), (1,), np.uint64)
         ids = numba.carray(as_pointer(heads[0]), (n,), np.int32)
-        heads = numba.carray(as_pointer(base + np.uint64(efc[EFC_FORCE])), (1,), np.uint64)
+        heads = numba.carray(as_pointer(efc[EFC_FORCE]), (1,), np.uint64)
         forces = numba.carray(as_pointer(heads[0]), (n,), np.float64)
         for i in range(n):
             if types[i] == _FRICTION_DOF and ids[i] == dof:
@@ -157,12 +156,19 @@ class Rig:
     """Named quantities of a testbed compiled into ``model`` and stepped in ``data``.
 
     ``testbed`` is the one the model was built from (``bbw_mj.rig.spec.build_spec``);
-    it sets the bounds of :meth:`check_state`.
+    it sets the bounds of :meth:`check_state` and the hydraulic plant :attr:`plant`
+    (``plant``, if given, must be a :class:`HydraulicCylinder` of ``model``).
+    Step the rig through :meth:`step_period` / :meth:`forward` /
+    :meth:`reset_to_rest` (or :mod:`bbw_mj.rig.stepping` on :meth:`physics`):
+    they run the hydraulics between MuJoCo's stages.
     """
 
-    def __init__(self, model: mujoco.MjModel, data: mujoco.MjData, testbed: Testbed):
+    def __init__(self, model: mujoco.MjModel, data: mujoco.MjData, testbed: Testbed,
+                 plant: HydraulicCylinder | None = None):
         self.model, self.data, self.testbed = model, data, testbed
+        self.plant = plant if plant is not None else HydraulicCylinder(model, testbed)
         self.index = idx = RigIndex.of(model)
+        check_layout(model, data)
         # Views of MjData arrays that never move (the efc_* arrays do: not bound).
         self._qpos, self._qvel, self._act = data.qpos, data.qvel, data.act
         self._xfrc, self._site_xmat, self._site_xpos = (data.xfrc_applied, data.site_xmat,
@@ -170,9 +176,10 @@ class Rig:
         self._qfrc_damper = data.qfrc_damper
         #: Addresses of the counters of the warnings MuJoCo raises when it resets the
         #: state (uint64, for :func:`state_code`).
-        self.warning_addresses = np.array([data._address + o for o in _warning_offsets(data)],
-                                          dtype=np.uint64)
-        self._efc = None
+        self.warning_addresses = warning_addresses(model, data, _FATAL_WARNINGS)
+        #: Where mjData keeps its constraint rows (:func:`bbw_mj.rig.native.efc_addresses`).
+        self.efc = efc_addresses(model, data)
+        self._physics = None
         self._pad_body, self._pad_site = idx.pad_body, idx.pad_site
         self._eye, self._end = idx.rod_eye_site, idx.rod_end_site
         self._sq, self._sd, self._a = idx.piston_qpos, idx.piston_dof, idx.cylinder_act
@@ -183,57 +190,55 @@ class Rig:
         self._s_hi = testbed.cylinder.stroke + 1e-3
 
     def reset_to_rest(self, init: Callable[[], object] | None = None) -> None:
-        """Reset to the rest keyframe and recompute derived quantities.
+        """Reset to the rest keyframe, the plant's last-step values to zero, and
+        recompute derived quantities (:meth:`forward`).
 
         ``init()``, if given, may change the state between the two.
         """
         mujoco.mj_resetDataKeyframe(self.model, self.data, self.index.rest_key)
+        self.plant.state[:] = 0.0
         if init is not None:
             init()
-        mujoco.mj_forward(self.model, self.data)
+        self.forward()
+
+    def forward(self) -> None:
+        """MuJoCo's ``mj_forward`` with the hydraulics: the piston force of the state now
+        in its actuator (the plant's values of this evaluation kept), nothing advanced."""
+        from bbw_mj.rig import stepping
+        stepping.run_forward(self.physics() if self.plant.native else None, self.plant,
+                             self.data)
+
+    def step_period(self, n_steps: int) -> None:
+        """``n_steps`` (≥ 1) physics steps with the hydraulics, MuJoCo's sensors computed in
+        the last one only (:func:`bbw_mj.rig.stepping.run_steps`)."""
+        from bbw_mj.rig import stepping
+        stepping.run_steps(self.physics() if self.plant.native else None, self.plant,
+                           self.data, n_steps)
 
     def apply_pad_force(self, force_N: float) -> None:
         """Push the pad with ``force_N`` perpendicular to the lever (site x axis)."""
         push_pad(self._xfrc, self._site_xmat, self._pad_body, self._pad_site, force_N)
 
-    @property
-    def efc(self) -> np.ndarray:
-        """Where mjData keeps its constraint rows (:func:`bbw_mj.rig.native.efc_offsets`)."""
-        if self._efc is None:
-            efc, data = _efc_offsets(self.data), self.data
-            held = [ctypes.c_uint64.from_address(data._address + int(efc[i])).value
-                    for i in (EFC_TYPE, EFC_ID, EFC_FORCE)]
-            if held != [data.efc_type.ctypes.data, data.efc_id.ctypes.data,
-                        data.efc_force.ctypes.data]:
-                raise OSError("the efc fields located on another mjData do not hold this one's")
-            self._efc = efc
-        return self._efc
-
     def seal_friction(self) -> float:
         """Seal friction on the piston along +s_k in the last step, N (eq. 3 in the plant):
         joint damping (viscous a_f·ṡ) plus the frictionloss constraint force (Coulomb, sticking)."""
-        return seal_friction_force(self.data._address, self.efc, self._qfrc_damper, self._sd)
+        return seal_friction_force(self.efc, self._qfrc_damper, self._sd)
 
     def physics(self) -> tuple:
-        """The handle of :mod:`bbw_mj.rig.stepping` for this model and data (build it after
-        the hydraulics are installed; the loop passes it through unopened)."""
-        from bbw_mj.rig import stepping
-        from bbw_mj.rig.native import disableflags_address, function_address
-        model, data = self.model, self.data
-        pointers = np.zeros(stepping.N_POINTERS, dtype=np.uint64)
-        pointers[stepping.P_MJ_STEP] = function_address("mj_step")
-        pointers[stepping.P_MODEL], pointers[stepping.P_DATA] = model._address, data._address
-        pointers[stepping.P_DISABLEFLAGS] = disableflags_address(model)
-        indices = np.zeros(stepping.N_INDICES, dtype=np.int64)
-        flags = int(model.opt.disableflags)
-        indices[stepping.P_FLAGS] = flags
-        indices[stepping.P_FLAGS_NO_SENSORS] = flags | int(mujoco.mjtDisableBit.mjDSBL_SENSOR)
-        indices[stepping.P_PISTON_QPOS], indices[stepping.P_PISTON_DOF] = self._sq, self._sd
-        indices[stepping.P_ACT] = self._a
-        bounds = np.zeros(stepping.N_BOUNDS)
-        bounds[stepping.P_P_MAX], bounds[stepping.P_S_HI] = self.p_max, self._s_hi
-        return (pointers, indices, bounds, self.warning_addresses, self.efc, self._act,
-                self._qpos, self._qvel, self._qfrc_damper)
+        """The handle of :mod:`bbw_mj.rig.stepping` for this model, data and plant (built
+        once; the loop passes it through unopened).  Only for a plant the compiled
+        hydraulic step serves (``plant.native``)."""
+        if self._physics is None:
+            if not self.plant.native:
+                from bbw_mj.rig.plant import PlantConfigError
+                raise PlantConfigError(
+                    "the compiled physics serve the constant bulk modulus with numba "
+                    "(BBW_MJ_NATIVE not 0); step this rig with Rig.step_period")
+            from bbw_mj.rig import stepping
+            self._physics = stepping.physics_of(self.model, self.data, self.plant,
+                                                self.warning_addresses, self.efc,
+                                                self.p_max, self._s_hi)
+        return self._physics
 
     def loop_gap(self) -> float:
         """Distance between rod eye and rod end, m (the loop-closure residual)."""
@@ -267,20 +272,3 @@ class Rig:
         else:
             what = "piston speed above 100 m/s"
         return SimulationDiverged(t, what, self.state())
-
-
-_OFFSETS: dict[str, tuple] = {}
-
-
-def _warning_offsets(data) -> tuple:
-    """Offsets of the fatal warnings' counters in mjData (the same for every mjData)."""
-    if "warnings" not in _OFFSETS:
-        _OFFSETS["warnings"] = tuple(warning_number_address(data, w) - data._address
-                                     for w in _FATAL_WARNINGS)
-    return _OFFSETS["warnings"]
-
-
-def _efc_offsets(data) -> np.ndarray:
-    if "efc" not in _OFFSETS:
-        _OFFSETS["efc"] = efc_offsets(data)
-    return _OFFSETS["efc"]

@@ -1,11 +1,14 @@
 """MuJoCo's C functions from compiled code: addresses in, calls out, nothing compiled in.
 
-A compiled driver calls ``mj_step`` (or ``mj_step1``/``mj_step2``) of the same
-``libmujoco`` the Python bindings use, on the ``MjModel``/``MjData`` addresses it is
-given as integers: the machine code holds no address, so numba caches it on disk
-(:mod:`bbw_mj.jit`) and one compiled function serves every model, data and thread.
-Calling ``mj_step`` this way gives the same state as ``mujoco.mj_step`` bit for bit,
-at the same cost per step (tests/test_native.py; docs/performance.md).
+A compiled driver calls ``mj_step1``/``mj_step2`` (or ``mj_step``, ``mj_forward``)
+of the same ``libmujoco`` the Python bindings use, on the ``mjModel*``/``mjData*``
+of :func:`handles`, given as integers: the machine code holds no address, so
+numba caches it on disk (:mod:`bbw_mj.jit`) and one compiled function serves
+every model, data and thread.  Calling ``mj_step`` this way gives the same state
+as ``mujoco.mj_step`` bit for bit, at the same cost per step
+(tests/test_native.py; docs/performance.md).  The few struct fields compiled code
+reads beside the public arrays are found through :func:`field_address`, from the
+published layout (:mod:`bbw_mj.rig.layout`).
 """
 
 from __future__ import annotations
@@ -36,6 +39,16 @@ def _library() -> ctypes.CDLL:
             raise OSError(f"no MuJoCo library beside {mujoco.__file__}")
         _LIBRARY = ctypes.CDLL(found[0])
     return _LIBRARY
+
+
+def handles(model: mujoco.MjModel, data: mujoco.MjData | None = None) -> tuple[int, int]:
+    """The ``mjModel*`` and ``mjData*`` (0 without ``data``) of the bindings' objects, as
+    integers, for calling MuJoCo's C API from compiled code.
+
+    The one use of the bindings' ``_address`` attribute in bbw_mj: it is how MuJoCo's
+    maintainers point users to the raw pointer of an MjModel/MjData/MjSpec for
+    exactly this (google-deepmind/mujoco issues #2453, #2564)."""
+    return int(model._address), (0 if data is None else int(data._address))
 
 
 def function_address(name: str) -> int:
@@ -84,105 +97,64 @@ def step_n(mj_step, model, data, n):
         call_model_data(mj_step, model, data)
 
 
-def field_address(struct_address: int, size_bytes: int, get, set_, dtype) -> int:
-    """The address of a scalar field inside a MuJoCo struct, found by writing it.
+def field_address(struct: str, base: int, path: str, value=None, ctype=None) -> int:
+    """The address of field ``path`` of the ``struct`` ("mjModel", "mjData") at ``base``
+    (from :func:`handles`), at its offset in the published layout
+    (:func:`bbw_mj.rig.layout.offset`).  With ``value`` the field is first checked to
+    hold it (read as ``ctype``, default the declared type; a pointer field as an
+    address): a header that does not describe the running library is refused."""
+    from bbw_mj.rig import layout
+    address = base + layout.offset(struct, path)
+    if value is not None:
+        kind = ctype or layout.field_type(struct, path)
+        held = kind.from_address(address).value
+        if held != value:
+            raise layout.LayoutError(
+                f"{struct}.{path} at its published offset holds {held!r}, the bindings "
+                f"say {value!r}: the headers do not describe this MuJoCo library")
+    return address
 
-    MuJoCo's structs embed some scalars (``mjModel.opt.disableflags``,
-    ``mjData.warning[i].number``) that the bindings expose only as attributes.
-    Two distinct values are written through ``set_`` and the one offset within
-    the first ``size_bytes`` whose content follows both is the field; the
-    original value is restored.  Raises OSError if no single offset matches.
-    """
-    width = np.dtype(dtype).itemsize
-    view = np.ctypeslib.as_array((ctypes.c_char * (size_bytes - size_bytes % width))
-                                 .from_address(struct_address)).view(dtype)
-    original = get()
-    found = None
-    try:
-        candidates = None
-        for probe in (0x5A3C1F, 0x2B6D47):
-            set_(probe)
-            hits = set(np.flatnonzero(view == probe).tolist())
-            candidates = hits if candidates is None else candidates & hits
-        if len(candidates) == 1:
-            found = candidates.pop() * width
-    finally:
-        set_(original)
-    if found is None:
-        raise OSError("cannot locate the field in the MuJoCo struct")
-    return struct_address + found
+
+#: Slots of :func:`efc_addresses`: where mjData keeps its constraint rows.
+EFC_N, EFC_TYPE, EFC_ID, EFC_FORCE = range(4)
+
+
+def efc_addresses(model, data) -> np.ndarray:
+    """Addresses (uint64) of ``nefc`` (int32) and of the pointers to ``efc_type``,
+    ``efc_id``, ``efc_force`` inside ``data``'s mjData (those arrays move as the arena is
+    refilled each step): compiled code reads the constraint rows through them."""
+    _, base = handles(model, data)
+    out = np.empty(4, dtype=np.uint64)
+    out[EFC_N] = field_address("mjData", base, "nefc", int(data.nefc))
+    for slot, name in ((EFC_TYPE, "efc_type"), (EFC_ID, "efc_id"), (EFC_FORCE, "efc_force")):
+        array = getattr(data, name)
+        out[slot] = field_address("mjData", base, name,
+                                  array.ctypes.data if array.size else None)
+    return out
+
+
+def warning_addresses(model, data, warnings) -> np.ndarray:
+    """Addresses (uint64) of the counters ``data.warning[i].number`` (int32) of
+    ``warnings`` (mjtWarning values)."""
+    _, base = handles(model, data)
+    return np.array([field_address("mjData", base, f"warning[{int(w)}].number",
+                                   int(data.warning[int(w)].number)) for w in warnings],
+                    dtype=np.uint64)
 
 
 def disableflags_address(model) -> int:
     """Address of ``model.opt.disableflags`` (int32) inside the mjModel struct."""
-    opt = model.opt
-
-    def set_(v):
-        opt.disableflags = v
-    return field_address(model._address, 4096, lambda: opt.disableflags, set_, "int32")
+    base, _ = handles(model)
+    return field_address("mjModel", base, "opt.disableflags", int(model.opt.disableflags))
 
 
-def pointer_field_offset(struct_address: int, pointer: int, limit: int = 1 << 22) -> int:
-    """Offset of the first field of a struct that holds ``pointer``, read 4 KiB at a time
-    (so nothing past that field, which lies inside the struct, is read)."""
-    step = 4096
-    for start in range(0, limit, step):
-        chunk = (ctypes.c_uint64 * (step // 8)).from_address(struct_address + start)
-        for i, value in enumerate(chunk):
-            if value == pointer:
-                return start + 8 * i
-    raise OSError("pointer not found in the MuJoCo struct")
-
-
-def common_pointer_offset(structs, pointers) -> int:
-    """The one offset at which each struct (address) holds its pointer: the first
-    candidate of the first struct that the others confirm (in one model an empty
-    array may start where the next one does, so a single struct can mislead)."""
-    first = pointer_field_offset(structs[0], pointers[0])
-    span = first + (1 << 16)
-    words = (ctypes.c_uint64 * (span // 8)).from_address(structs[0])
-    for offset in range(first, span, 8):
-        if words[offset // 8] == pointers[0] and all(
-                ctypes.c_uint64.from_address(a + offset).value == q
-                for a, q in zip(structs[1:], pointers[1:])):
-            return offset
-    raise OSError("cannot locate a pointer field of a MuJoCo struct")
-
-
-def warning_number_address(data, warning: int) -> int:
-    """Address of ``data.warning[warning].number`` (int32) inside the mjData struct.
-
-    The warnings lie before mjData's array pointers (after the solver statistics),
-    so the search stops at the pointer to ``qpos``."""
-    w = data.warning[warning]
-
-    def set_(v):
-        w.number = v
-    span = pointer_field_offset(data._address, data.qpos.ctypes.data)
-    return field_address(data._address, span, lambda: w.number, set_, "int32")
-
-
-#: Slots of :func:`efc_offsets`: where mjData keeps the constraint rows.
-EFC_N, EFC_TYPE, EFC_ID, EFC_FORCE = range(4)
-
-
-def efc_offsets(data) -> np.ndarray:
-    """Offsets in the mjData struct of ``nefc`` (int32) and of the pointers to
-    ``efc_type``, ``efc_id``, ``efc_force`` (which move as the arena is refilled each
-    step): compiled code reads the constraint rows through them.  ``data`` must hold
-    at least one constraint row (the rig's loop closure always does)."""
-    if data.nefc < 1:
-        raise OSError("no constraint rows to locate the efc arrays by")
-    span = pointer_field_offset(data._address, data.qpos.ctypes.data)
-    ints = np.ctypeslib.as_array((ctypes.c_int32 * (span // 4)).from_address(data._address))
-    pattern = np.array([data.ne, data.nf, data.nl, data.nefc], dtype=np.int32)
-    windows = np.lib.stride_tricks.sliding_window_view(ints, 4)
-    hits = np.flatnonzero((windows == pattern).all(axis=1))
-    if len(hits) != 1:
-        raise OSError("cannot locate mjData.nefc")
-    out = np.empty(4, dtype=np.int64)
-    out[EFC_N] = 4 * (int(hits[0]) + 3)
-    out[EFC_TYPE] = pointer_field_offset(data._address, data.efc_type.ctypes.data)
-    out[EFC_ID] = pointer_field_offset(data._address, data.efc_id.ctypes.data)
-    out[EFC_FORCE] = pointer_field_offset(data._address, data.efc_force.ctypes.data)
-    return out
+def check_layout(model, data) -> None:
+    """Refuse headers that do not describe this library: the pointers to qpos, act, ctrl
+    and the timestep at their published offsets must be the bindings' own."""
+    m, d = handles(model, data)
+    for name in ("qpos", "qvel", "act", "ctrl", "qacc"):
+        array = getattr(data, name)
+        if array.size:
+            field_address("mjData", d, name, array.ctypes.data)
+    field_address("mjModel", m, "opt.timestep", float(model.opt.timestep))
+    field_address("mjModel", m, "nq", int(model.nq))

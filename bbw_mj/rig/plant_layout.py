@@ -1,27 +1,19 @@
-"""What the compiled hydraulic callbacks (:mod:`bbw_mj.rig.plant_native`) find in a model
-and its data: the layout of the plant's constants in the model's numeric
-:data:`NUMERIC_NAME` and of its state in ``data.userdata``.  Kept apart from the
-callbacks so that building a model (:mod:`bbw_mj.rig.spec`) does not load them."""
+"""The layout of the hydraulic plant's arrays, shared by the Python and the compiled step
+(:mod:`bbw_mj.rig.plant`, :mod:`bbw_mj.rig.plant_native`) and the loop that reads them.
+Kept apart from both so that reading it loads neither."""
 
 from __future__ import annotations
 
-#: Layout of the state vector shared with Python: force, q1, q2, q_leak, opening, cavitation.
+#: Columns of :attr:`bbw_mj.rig.plant.HydraulicCylinder.state`, the plant's last-step
+#: values: force N, valve flows q1, q2 m³/s, leakage 1 → 2 m³/s, valve opening, and
+#: the count of steps that ended at the cavitation floor (a float64 count).
 STATE_FIELDS = ("force", "q1", "q2", "q_leak", "valve_opening", "cavitation_steps")
+S_FORCE, S_Q1, S_Q2, S_Q_LEAK, S_OPENING, S_CAVITATION = range(len(STATE_FIELDS))
 
 #: Number of constant arguments of hydraulic_step (hydraulics.step_constants).
 N_CONSTANTS = 26
 
-#: The model numeric that holds the plant's constants (the first numeric of a rig model).
-NUMERIC_NAME = "bbw_mj_hydraulics"
-#: Slots after the constants: actuator id, act/qpos/dof addresses, spool flag, bound flag.
-K_ACTUATOR, K_ACT, K_QPOS, K_DOF, K_SPOOL, K_BOUND = range(N_CONSTANTS, N_CONSTANTS + 6)
-NUMERIC_SIZE = N_CONSTANTS + 6
-USERDATA_SIZE = len(STATE_FIELDS)
-
-
-def reserve(spec) -> None:
-    """Reserve in ``spec`` what the callbacks use: the numeric :data:`NUMERIC_NAME`
-    (the plant's constants) and :data:`USERDATA_SIZE` userdata (its state)."""
-    spec.nuserdata = max(spec.nuserdata, USERDATA_SIZE)
-    if not any(n.name == NUMERIC_NAME for n in spec.numerics):
-        spec.add_numeric(name=NUMERIC_NAME, size=NUMERIC_SIZE, data=[0.0] * NUMERIC_SIZE)
+#: Slots of :attr:`bbw_mj.rig.plant.HydraulicCylinder.indices` (int64): the ctrl of the
+#: valve command U and of the piston force, the first chamber activation (p1; p2, x,
+#: ẋ follow), the piston's qpos and dof, and 1 with the spool's two states, else 0.
+H_VALVE, H_FORCE, H_ACT, H_QPOS, H_DOF, H_SPOOL, N_INDICES = range(7)

@@ -19,10 +19,12 @@ import mujoco
 from bbw_mj.params.testbed import Testbed, models_dir
 from bbw_mj.physics.hydraulics import rest_pressures
 from bbw_mj.physics.kinematics import PISTON_INERTIA_CM, LeverKinematics
-from bbw_mj.rig import plant_layout
 
 #: The MJCF default class holding the constraint softness of the steel parts.
 STIFF_CLASS = "stiff"
+#: The actuators whose activations hold the spool's position and rate (spool dynamics
+#: only), appended after ``chamber_1``, ``chamber_2`` (models/testbed.xml).
+SPOOL_ACTUATORS = ("spool_position", "spool_velocity")
 
 
 def rig_xml_path() -> Path:
@@ -97,8 +99,6 @@ def configure_cylinder(spec: mujoco.MjSpec, testbed: Testbed) -> None:
     Shared by the pedal rig and the isolated cylinder bench; the end stops' and
     the dry friction's softness come from the joint's MJCF class.
     """
-    # Where the compiled hydraulic callbacks find the plant's constants and keep its state.
-    plant_layout.reserve(spec)
     c, fr = testbed.cylinder, testbed.friction
     slide = spec.joint("piston_slide")
     slide.range = [0.0, c.stroke]
@@ -109,8 +109,15 @@ def configure_cylinder(spec: mujoco.MjSpec, testbed: Testbed) -> None:
     # b_f·tanh(ṡ/ε) is part of the hydraulic force (physics.hydraulics.hydraulic_step).
     slide.damping = [fr.viscous, 0.0, 0.0]
     slide.frictionloss = fr.coulomb if fr.model == "sticking" else 0.0
-    act = spec.actuator("cylinder")
-    act.actdim = 4 if testbed.valve.spool_dynamics else 2
+    if testbed.valve.spool_dynamics:
+        # The spool's position and rate as activations after p1, p2 (chamber_1, chamber_2).
+        for name in SPOOL_ACTUATORS:
+            act = spec.add_actuator()
+            act.name, act.target = name, "piston_slide"
+            act.trntype = mujoco.mjtTrn.mjTRN_JOINT
+            act.dyntype = mujoco.mjtDyn.mjDYN_INTEGRATOR
+            act.gainprm = [0.0] * len(act.gainprm)
+            act.ctrllimited = act.actlimited = mujoco.mjtLimited.mjLIMITED_FALSE
 
 
 def bench_xml_path() -> Path:

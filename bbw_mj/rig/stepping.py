@@ -1,13 +1,20 @@
-"""The rig's physics as the loop sees it: one opaque handle and three compiled functions.
+"""The rig's physics as the loop sees it: one opaque handle and compiled functions on it.
 
 :meth:`bbw_mj.rig.accessor.Rig.physics` gathers, once per run, everything the
 compiled functions below need about a model, its data and its plant into one
-tuple (``physics``).  The sample loop (compiled chunk or Python driver) passes
-it through unopened: how MuJoCo is stepped and where the hydraulics run is this
-module's business alone.
+tuple (``physics``, :func:`physics_of`).  The sample loop (compiled chunk or
+Python driver) passes it through unopened: how MuJoCo is stepped and where the
+hydraulics run is this module's business alone.
+
+Each physics step is MuJoCo's step split in two, through the published C API
+(``mj_step1``, ``mj_step2`` of the bindings' own library): between the halves the
+compiled hydraulic step (:func:`bbw_mj.rig.plant_native.hydraulics_update`) reads
+the state at the step's start and writes the piston force and the new chamber
+pressures (:mod:`bbw_mj.rig.plant`).  No MuJoCo callback is installed.
 
 - :func:`step_period` — ``n_steps`` physics steps, MuJoCo's sensors computed in the
   last one only;
+- :func:`forward` — ``mj_forward`` with the hydraulics' force of the state now;
 - :func:`seal_friction` — the seal friction of the last step, N;
 - :func:`state_check` — STATE_OK or the code of a non-physical state
   (:func:`bbw_mj.rig.accessor.state_code`).
@@ -15,21 +22,56 @@ module's business alone.
 
 from __future__ import annotations
 
+import mujoco
 import numba
 import numpy as np
 
 from bbw_mj.jit import jit
 from bbw_mj.rig.accessor import seal_friction_force, state_code
-from bbw_mj.rig.native import as_pointer, call_model_data
+from bbw_mj.rig.native import (as_pointer, call_model_data, disableflags_address,
+                               efc_addresses, function_address, handles)
+from bbw_mj.rig.plant_native import hydraulics_update
 
-#: Slots of ``physics[0]`` (uint64): the C step function, the model, the data, the
-#: address of the model's disable flags.
-P_MJ_STEP, P_MODEL, P_DATA, P_DISABLEFLAGS, N_POINTERS = range(5)
+#: Slots of ``physics[0]`` (uint64): MuJoCo's C functions mj_step1, mj_step2, mj_forward,
+#: the mjModel* and mjData*, the address of the model's disable flags.
+(P_MJ_STEP1, P_MJ_STEP2, P_MJ_FORWARD, P_MODEL, P_DATA, P_DISABLEFLAGS,
+ N_POINTERS) = range(7)
 #: Slots of ``physics[1]`` (int64): disable flags with and without MuJoCo's sensors,
 #: the piston's qpos and dof, the first chamber activation.
 (P_FLAGS, P_FLAGS_NO_SENSORS, P_PISTON_QPOS, P_PISTON_DOF, P_ACT, N_INDICES) = range(6)
 #: Slots of ``physics[2]`` (float64): the physical state's bounds (Rig.check_state).
 P_P_MAX, P_S_HI, N_BOUNDS = range(3)
+
+
+def physics_of(model, data, plant, warnings=None, efc=None, p_max: float = np.inf,
+               s_hi: float = np.inf) -> tuple:
+    """The handle of this module for ``model``, ``data`` and their ``plant``
+    (:class:`bbw_mj.rig.plant.HydraulicCylinder`, one the compiled step serves), with
+    the addresses of the fatal warnings' counters and of the constraint rows
+    (:mod:`bbw_mj.rig.native`; default: none, and ``data``'s) and the physical bounds
+    (pressure Pa, stroke end m) of :func:`state_check`."""
+    if warnings is None:
+        warnings = np.zeros(0, dtype=np.uint64)
+    if efc is None:
+        efc = efc_addresses(model, data)
+    pointers = np.zeros(N_POINTERS, dtype=np.uint64)
+    pointers[P_MJ_STEP1] = function_address("mj_step1")
+    pointers[P_MJ_STEP2] = function_address("mj_step2")
+    pointers[P_MJ_FORWARD] = function_address("mj_forward")
+    pointers[P_MODEL], pointers[P_DATA] = handles(model, data)
+    pointers[P_DISABLEFLAGS] = disableflags_address(model)
+    indices = np.zeros(N_INDICES, dtype=np.int64)
+    flags = int(model.opt.disableflags)
+    indices[P_FLAGS] = flags
+    indices[P_FLAGS_NO_SENSORS] = flags | int(mujoco.mjtDisableBit.mjDSBL_SENSOR)
+    indices[P_PISTON_QPOS], indices[P_PISTON_DOF] = plant.qpos_adr, plant.dof_adr
+    indices[P_ACT] = plant.act_adr
+    bounds = np.zeros(N_BOUNDS)
+    bounds[P_P_MAX], bounds[P_S_HI] = p_max, s_hi
+    # (the loop of bbw_mj.loop.compiled still reads qvel as physics[7])
+    return (pointers, indices, bounds, warnings, efc,
+            data.act, data.qpos, data.qvel, data.qfrc_damper, data.qacc, data.ctrl,
+            plant.constants, plant.indices, plant.state)
 
 
 @jit
@@ -39,23 +81,49 @@ def _write_int32(address, value):
 
 
 @jit
+def _hydraulics(physics, advance):
+    hydraulics_update(physics[11], physics[12], physics[13], physics[5], physics[6],
+                      physics[7], physics[9], physics[10], advance)
+
+
+@jit
 def step_period(physics, n_steps):
-    """``n_steps`` (≥ 1) physics steps of the rig; MuJoCo's sensors in the last one only."""
+    """``n_steps`` (≥ 1) physics steps of the rig; MuJoCo's sensors in the last one only.
+    Each: ``mj_step1``, the hydraulic step, ``mj_step2``."""
     pointers, indices = physics[0], physics[1]
-    fn, model, data = pointers[P_MJ_STEP], pointers[P_MODEL], pointers[P_DATA]
+    step1, step2 = pointers[P_MJ_STEP1], pointers[P_MJ_STEP2]
+    model, data = pointers[P_MODEL], pointers[P_DATA]
     if n_steps > 1:
         _write_int32(pointers[P_DISABLEFLAGS], indices[P_FLAGS_NO_SENSORS])
-        for _ in range(n_steps - 1):
-            call_model_data(fn, model, data)
-        _write_int32(pointers[P_DISABLEFLAGS], indices[P_FLAGS])
-    call_model_data(fn, model, data)
+    for i in range(n_steps):
+        if n_steps > 1 and i == n_steps - 1:
+            _write_int32(pointers[P_DISABLEFLAGS], indices[P_FLAGS])
+        call_model_data(step1, model, data)
+        _hydraulics(physics, True)
+        call_model_data(step2, model, data)
+
+
+@jit
+def steps_with_sensors(physics, n_steps):
+    """``n_steps`` physics steps with MuJoCo's sensors computed in each (as ``mj_step``
+    does; for measurements of the step's cost)."""
+    for _ in range(n_steps):
+        step_period(physics, 1)
+
+
+@jit
+def forward(physics):
+    """``mj_forward`` with the hydraulics: the force of the state now (the plant's values
+    of this evaluation kept in its state), nothing advanced."""
+    _hydraulics(physics, False)
+    pointers = physics[0]
+    call_model_data(pointers[P_MJ_FORWARD], pointers[P_MODEL], pointers[P_DATA])
 
 
 @jit
 def seal_friction(physics):
     """Seal friction on the piston along +s_k in the last step, N (eq. 3 in the plant)."""
-    return seal_friction_force(physics[0][P_DATA], physics[4], physics[8],
-                               physics[1][P_PISTON_DOF])
+    return seal_friction_force(physics[4], physics[8], physics[1][P_PISTON_DOF])
 
 
 @jit
@@ -65,3 +133,29 @@ def state_check(physics):
     return state_code(physics[3], physics[5], physics[6], physics[7], indices[P_ACT],
                       indices[P_PISTON_QPOS], indices[P_PISTON_DOF], bounds[P_P_MAX],
                       bounds[P_S_HI])
+
+
+def run_steps(physics, plant, data, n_steps: int) -> None:
+    """From Python: ``n_steps`` (≥ 1) physics steps, sensors in the last one only —
+    :func:`step_period` on ``physics`` where the compiled step serves ``plant``
+    (``physics`` None otherwise: the Python hydraulic step, the same split)."""
+    if physics is not None:
+        step_period(physics, n_steps)
+        return
+    if n_steps > 1:
+        opt = plant.model.opt
+        flags = int(opt.disableflags)
+        opt.disableflags = flags | int(mujoco.mjtDisableBit.mjDSBL_SENSOR)
+        try:
+            plant.step(data, n_steps - 1)
+        finally:
+            opt.disableflags = flags
+    plant.step(data, 1)
+
+
+def run_forward(physics, plant, data) -> None:
+    """From Python: :func:`forward` on ``physics``, or the Python plant's forward."""
+    if physics is not None:
+        forward(physics)
+    else:
+        plant.forward(data)

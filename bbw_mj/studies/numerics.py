@@ -112,7 +112,6 @@ def open_loop_table(testbed, dt, at=(1e-3, 1e-2, 5e-2, 1e-1)):
 def integrator_cost(testbed, dt):
     """µs per step of the rig with the hydraulics, per integrator."""
     from bbw_mj.rig.accessor import Rig
-    from bbw_mj.rig.plant import HydraulicCylinder, hydraulics_installed
     from bbw_mj.rig.spec import build_spec
     out = {}
     for name in ("mjINT_EULER", "mjINT_IMPLICITFAST", "mjINT_IMPLICIT"):
@@ -120,16 +119,14 @@ def integrator_cost(testbed, dt):
         spec.option.integrator = getattr(mujoco.mjtIntegrator, name)
         model = spec.compile()
         data = mujoco.MjData(model)
-        plant = HydraulicCylinder(model, testbed)
         rig = Rig(model, data, testbed)
-        with hydraulics_installed(plant):
-            rig.reset_to_rest()
-            data.ctrl[plant.actuator_id] = 0.1
-            n = 20000
-            t0 = time.perf_counter()
-            for _ in range(n):
-                mujoco.mj_step(model, data)
-            out[name] = (time.perf_counter() - t0) / n * 1e6
+        rig.reset_to_rest()
+        data.ctrl[rig.plant.actuator_id] = 0.1
+        n = 20000
+        t0 = time.perf_counter()
+        for _ in range(n):
+            rig.step_period(1)
+        out[name] = (time.perf_counter() - t0) / n * 1e6
     return out
 
 
