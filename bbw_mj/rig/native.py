@@ -67,16 +67,6 @@ def as_pointer(typingctx, address):
 
 
 @intrinsic
-def address_of(typingctx, pointer):
-    """void* → its address as uint64 (the inverse of :func:`as_pointer`)."""
-    sig = types.uint64(types.voidptr)
-
-    def codegen(context, builder, signature, args):
-        return builder.ptrtoint(args[0], ir.IntType(64))
-    return sig, codegen
-
-
-@intrinsic
 def call_model_data(typingctx, function, model, data):
     """Call the C function ``void f(const mjModel*, mjData*)`` at ``function`` (uint64s)."""
     sig = types.void(types.uint64, types.uint64, types.uint64)
