@@ -77,6 +77,7 @@ def run_open_loop(testbed: Testbed, duration: float, valve: Callable[[float], fl
         physics = rig.physics() if plant.native else None
     else:
         physics = stepping.physics_of(model, data, plant) if plant.native else None
+    step = stepping.stepper(physics, plant, data)
     n = int(round(duration / model.opt.timestep))
     m_rec = n // record_every + 1
     rec = {k: np.empty(m_rec) for k in ("time", "s_k", "v_k", "p1", "p2", "q1", "q2", "valve")}
@@ -118,7 +119,7 @@ def run_open_loop(testbed: Testbed, duration: float, valve: Callable[[float], fl
         data.ctrl[plant.actuator_id] = valve(t)
         if rig is not None and pad_force is not None:
             rig.apply_pad_force(pad_force(t))
-        stepping.run_steps(physics, plant, data, 1)
+        step(1)
         if i % record_every == 0:
             j += 1
             record()

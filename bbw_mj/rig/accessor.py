@@ -180,6 +180,7 @@ class Rig:
         #: Where mjData keeps its constraint rows (:func:`bbw_mj.rig.native.efc_addresses`).
         self.efc = efc_addresses(model, data)
         self._physics = None
+        self._stepper = None
         self._pad_body, self._pad_site = idx.pad_body, idx.pad_site
         self._eye, self._end = idx.rod_eye_site, idx.rod_end_site
         self._sq, self._sd, self._a = idx.piston_qpos, idx.piston_dof, idx.cylinder_act
@@ -210,10 +211,12 @@ class Rig:
 
     def step_period(self, n_steps: int) -> None:
         """``n_steps`` (≥ 1) physics steps with the hydraulics, MuJoCo's sensors computed in
-        the last one only (:func:`bbw_mj.rig.stepping.run_steps`)."""
-        from bbw_mj.rig import stepping
-        stepping.run_steps(self.physics() if self.plant.native else None, self.plant,
-                           self.data, n_steps)
+        the last one only (:func:`bbw_mj.rig.stepping.stepper`)."""
+        if self._stepper is None:
+            from bbw_mj.rig import stepping
+            self._stepper = stepping.stepper(self.physics() if self.plant.native else None,
+                                             self.plant, self.data)
+        self._stepper(n_steps)
 
     def apply_pad_force(self, force_N: float) -> None:
         """Push the pad with ``force_N`` perpendicular to the lever (site x axis)."""

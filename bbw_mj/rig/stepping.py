@@ -135,27 +135,53 @@ def state_check(physics):
                       bounds[P_S_HI])
 
 
-def run_steps(physics, plant, data, n_steps: int) -> None:
-    """From Python: ``n_steps`` (≥ 1) physics steps, sensors in the last one only —
-    :func:`step_period` on ``physics`` where the compiled step serves ``plant``
-    (``physics`` None otherwise: the Python hydraulic step, the same split)."""
+@jit
+def _step_period_of(pointers, indices, bounds, warnings, efc, act, qpos, qvel, qfrc_damper,
+                    qacc, ctrl, constants, plant_indices, plant_state, n_steps):
+    """:func:`step_period` on the handle's parts (numba types separate arrays from Python
+    at a fraction of the cost of a tuple of them)."""
+    step_period((pointers, indices, bounds, warnings, efc, act, qpos, qvel, qfrc_damper, qacc,
+                 ctrl, constants, plant_indices, plant_state), n_steps)
+
+
+@jit
+def _forward_of(pointers, indices, bounds, warnings, efc, act, qpos, qvel, qfrc_damper,
+                qacc, ctrl, constants, plant_indices, plant_state):
+    forward((pointers, indices, bounds, warnings, efc, act, qpos, qvel, qfrc_damper, qacc,
+             ctrl, constants, plant_indices, plant_state))
+
+
+def stepper(physics, plant, data):
+    """From Python: a function of ``n_steps`` (≥ 1) that runs that many physics steps,
+    MuJoCo's sensors in the last one only — :func:`step_period` on ``physics`` where the
+    compiled step serves ``plant`` (``physics`` None otherwise: the Python hydraulic step,
+    the same split)."""
     if physics is not None:
-        step_period(physics, n_steps)
-        return
-    if n_steps > 1:
-        opt = plant.model.opt
-        flags = int(opt.disableflags)
-        opt.disableflags = flags | int(mujoco.mjtDisableBit.mjDSBL_SENSOR)
-        try:
-            plant.step(data, n_steps - 1)
-        finally:
-            opt.disableflags = flags
-    plant.step(data, 1)
+        def step(n_steps: int) -> None:
+            _step_period_of(*physics, n_steps)
+        return step
+    opt = plant.model.opt
+
+    def step_python(n_steps: int) -> None:
+        if n_steps > 1:
+            flags = int(opt.disableflags)
+            opt.disableflags = flags | int(mujoco.mjtDisableBit.mjDSBL_SENSOR)
+            try:
+                plant.step(data, n_steps - 1)
+            finally:
+                opt.disableflags = flags
+        plant.step(data, 1)
+    return step_python
+
+
+def run_steps(physics, plant, data, n_steps: int) -> None:
+    """From Python: ``n_steps`` physics steps (:func:`stepper`, once)."""
+    stepper(physics, plant, data)(n_steps)
 
 
 def run_forward(physics, plant, data) -> None:
     """From Python: :func:`forward` on ``physics``, or the Python plant's forward."""
     if physics is not None:
-        forward(physics)
+        _forward_of(*physics)
     else:
         plant.forward(data)
