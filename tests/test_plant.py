@@ -221,7 +221,8 @@ def test_no_callback_and_two_models(reference_testbed):
 
 def test_force_actuator_carries_the_piston_force(reference_testbed):
     """After a step the piston-force actuator holds p1·A1 − p2·A2 of the step's start
-    (eq. 2), the cylinder_force sensor reads it, and the other actuators add nothing."""
+    (eq. 2), the cylinder_force sensor reads it, the other actuators add nothing, and
+    act_dot holds the rates of the step."""
     from bbw_mj.rig.accessor import Rig
     model = build_model(reference_testbed)
     data = mujoco.MjData(model)
@@ -231,7 +232,11 @@ def test_force_actuator_carries_the_piston_force(reference_testbed):
     data.ctrl[plant.actuator_id] = 0.4
     for _ in range(5):
         p1, p2 = plant.pressures(data)
+        act = data.act.copy()
         rig.step_period(1)
+        # act_dot reads as MuJoCo's own: the Euler update from it is the new state.
+        assert np.array_equal(data.act, act + data.act_dot * model.opt.timestep)
+        assert data.act_dot[plant.act_adr] != 0.0
         force = p1 * plant.A1 - p2 * plant.A2
         assert plant.force == force == data.ctrl[plant.force_ctrl]
         assert data.actuator_force[plant.force_ctrl] == force

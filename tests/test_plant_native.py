@@ -70,9 +70,10 @@ def test_compiled_update_equals_python_advance(reference_testbed, spool):
             d.qacc[plant.dof_adr] = rng_k.uniform(-1e3, 1e3)
             d.ctrl[plant.actuator_id] = rng_k.uniform(-1.5, 1.5)
         advance = bool(rng.integers(2))
-        plant.advance(a, advance)
-        plant_native.hydraulics_update(plant.constants, plant.indices, state_b, b.act, b.qpos,
-                                       b.qvel, b.qacc, b.ctrl, advance)
+        want = plant.advance(a, advance)
+        got = plant_native.hydraulics_update(plant.constants, plant.indices, state_b, b.act,
+                                             b.qpos, b.qvel, b.qacc, b.ctrl, advance)
+        assert np.array_equal(want, got), k
         assert np.array_equal(a.act, b.act) and np.array_equal(a.ctrl, b.ctrl), k
         assert np.array_equal(plant.state, state_b), k
     assert plant.state[-1] > 0                      # some steps cavitated

@@ -15,7 +15,8 @@ docs/numerics.md) on the state at the step's start (act, qpos, qvel, and qacc
 of the previous step, which ``mj_step1`` leaves untouched) and U, writes the
 force p1·A1 − p2·A2 of eq. (2) into ``piston_force``'s ctrl and the new
 activations act + act_dot·dt, the Euler update MuJoCo gave the activations of
-the former ``dyntype="user"`` actuator.  The activations' own ctrl stays 0, so
+the former ``dyntype="user"`` actuator; after ``mj_step2`` the rates go into
+``data.act_dot``, as MuJoCo's own derivative of those activations.  The activations' own ctrl stays 0, so
 MuJoCo's integrator leaves them as written (their rates do not go through
 ctrl, which MuJoCo resets as a bad control above 1e10: fast pressure transients
 reach such rates in Pa/s).  ``mj_step2`` integrates with Euler (or implicit):
@@ -129,8 +130,9 @@ class HydraulicCylinder:
     def advance(self, data: mujoco.MjData, advance: bool = True) -> None:
         """The hydraulic step on ``data``'s state now (call between ``mj_step1`` and
         ``mj_step2``): the step's values into :attr:`state`, the force into the
-        piston-force ctrl and, with ``advance``, the new activations.  The Python twin
-        of :func:`bbw_mj.rig.plant_native.hydraulics_update` (same operations)."""
+        piston-force ctrl and, with ``advance``, the new activations.  Returns the rates
+        (dp1, dp2, dx, dxd) for :meth:`write_rates`.  The Python twin of
+        :func:`bbw_mj.rig.plant_native.hydraulics_update` (same operations)."""
         a = self.act_adr
         act = data.act
         spool = self.act_num == 4
@@ -153,6 +155,13 @@ class HydraulicCylinder:
             st[S_CAVITATION] += 1.0
         st[S_FORCE], st[S_Q1], st[S_Q2], st[S_Q_LEAK], st[S_OPENING] = (
             force, q1, q2, q_leak, opening)
+        return dp1, dp2, dx, dxd
+
+    def write_rates(self, data: mujoco.MjData, rates) -> None:
+        """The rates of :meth:`advance` into ``data.act_dot`` (after ``mj_step2`` or
+        ``mj_forward``, which set the chamber activations' act_dot to their ctrl, 0)."""
+        a = self.act_adr
+        data.act_dot[a:a + self.act_num] = rates[:self.act_num]
 
     def step(self, data: mujoco.MjData, n: int = 1) -> None:
         """``n`` physics steps of ``data`` with the Python hydraulic step (mj_step1 →
@@ -160,14 +169,16 @@ class HydraulicCylinder:
         model = self.model
         for _ in range(n):
             mujoco.mj_step1(model, data)
-            self.advance(data)
+            rates = self.advance(data)
             mujoco.mj_step2(model, data)
+            self.write_rates(data, rates)
 
     def forward(self, data: mujoco.MjData) -> None:
         """``mj_forward`` with the hydraulics: the force of the state now (the step's
         values into :attr:`state`, nothing advanced), then MuJoCo's forward dynamics."""
-        self.advance(data, advance=False)
+        rates = self.advance(data, advance=False)
         mujoco.mj_forward(self.model, data)
+        self.write_rates(data, rates)
 
     @property
     def force(self) -> float:

@@ -32,7 +32,8 @@ if numba is not None:
         step's values into ``state`` (plant_layout.STATE_FIELDS), its force into the
         piston-force ctrl and, with ``advance``, the new activations act + act_dot·dt
         (the Euler update MuJoCo applies to activations, in its order of operations).
-        ``c``: the constants (hydraulics.step_constants); ``idx``: plant_layout.H_*."""
+        ``c``: the constants (hydraulics.step_constants); ``idx``: plant_layout.H_*.
+        Returns the rates (dp1, dp2, dx, dxd) for :func:`write_rates`."""
         a, sq, sd = idx[H_ACT], idx[H_QPOS], idx[H_DOF]
         spool = idx[H_SPOOL] != 0
         x = act[a + 2] if spool else 0.0
@@ -57,6 +58,18 @@ if numba is not None:
         state[S_Q2] = q2
         state[S_Q_LEAK] = q_leak
         state[S_OPENING] = opening
+        return dp1, dp2, dx, dxd
+
+    @jit
+    def write_rates(idx, act_dot, rates):
+        """The rates of :func:`hydraulics_update` into ``act_dot`` (after MuJoCo's stage that
+        computes act_dot, so that it reads as MuJoCo's own activation derivative)."""
+        a = idx[H_ACT]
+        act_dot[a] = rates[0]
+        act_dot[a + 1] = rates[1]
+        if idx[H_SPOOL] != 0:
+            act_dot[a + 2] = rates[2]
+            act_dot[a + 3] = rates[3]
 
 
 def available() -> bool:

@@ -10,7 +10,8 @@ Each physics step is MuJoCo's step split in two, through the published C API
 (``mj_step1``, ``mj_step2`` of the bindings' own library): between the halves the
 compiled hydraulic step (:func:`bbw_mj.rig.plant_native.hydraulics_update`) reads
 the state at the step's start and writes the piston force and the new chamber
-pressures (:mod:`bbw_mj.rig.plant`).  No MuJoCo callback is installed.
+pressures (:mod:`bbw_mj.rig.plant`); after the second half their rates go into
+``act_dot``.  No MuJoCo callback is installed.
 
 - :func:`step_period` — ``n_steps`` physics steps, MuJoCo's sensors computed in the
   last one only;
@@ -30,7 +31,7 @@ from bbw_mj.jit import jit
 from bbw_mj.rig.accessor import seal_friction_force, state_code
 from bbw_mj.rig.native import (as_pointer, call_model_data, disableflags_address,
                                efc_addresses, function_address, handles)
-from bbw_mj.rig.plant_native import hydraulics_update
+from bbw_mj.rig.plant_native import hydraulics_update, write_rates
 
 #: Slots of ``physics[0]`` (uint64): MuJoCo's C functions mj_step1, mj_step2, mj_forward,
 #: the mjModel* and mjData*, the address of the model's disable flags.
@@ -71,7 +72,7 @@ def physics_of(model, data, plant, warnings=None, efc=None, p_max: float = np.in
     # (the loop of bbw_mj.loop.compiled still reads qvel as physics[7])
     return (pointers, indices, bounds, warnings, efc,
             data.act, data.qpos, data.qvel, data.qfrc_damper, data.qacc, data.ctrl,
-            plant.constants, plant.indices, plant.state)
+            plant.constants, plant.indices, plant.state, data.act_dot)
 
 
 @jit
@@ -82,8 +83,13 @@ def _write_int32(address, value):
 
 @jit
 def _hydraulics(physics, advance):
-    hydraulics_update(physics[11], physics[12], physics[13], physics[5], physics[6],
-                      physics[7], physics[9], physics[10], advance)
+    return hydraulics_update(physics[11], physics[12], physics[13], physics[5], physics[6],
+                             physics[7], physics[9], physics[10], advance)
+
+
+@jit
+def _rates(physics, rates):
+    write_rates(physics[12], physics[14], rates)
 
 
 @jit
@@ -99,8 +105,9 @@ def step_period(physics, n_steps):
         if n_steps > 1 and i == n_steps - 1:
             _write_int32(pointers[P_DISABLEFLAGS], indices[P_FLAGS])
         call_model_data(step1, model, data)
-        _hydraulics(physics, True)
+        rates = _hydraulics(physics, True)
         call_model_data(step2, model, data)
+        _rates(physics, rates)
 
 
 @jit
@@ -115,9 +122,10 @@ def steps_with_sensors(physics, n_steps):
 def forward(physics):
     """``mj_forward`` with the hydraulics: the force of the state now (the plant's values
     of this evaluation kept in its state), nothing advanced."""
-    _hydraulics(physics, False)
+    rates = _hydraulics(physics, False)
     pointers = physics[0]
     call_model_data(pointers[P_MJ_FORWARD], pointers[P_MODEL], pointers[P_DATA])
+    _rates(physics, rates)
 
 
 @jit
@@ -137,18 +145,18 @@ def state_check(physics):
 
 @jit
 def _step_period_of(pointers, indices, bounds, warnings, efc, act, qpos, qvel, qfrc_damper,
-                    qacc, ctrl, constants, plant_indices, plant_state, n_steps):
+                    qacc, ctrl, constants, plant_indices, plant_state, act_dot, n_steps):
     """:func:`step_period` on the handle's parts (numba types separate arrays from Python
     at a fraction of the cost of a tuple of them)."""
     step_period((pointers, indices, bounds, warnings, efc, act, qpos, qvel, qfrc_damper, qacc,
-                 ctrl, constants, plant_indices, plant_state), n_steps)
+                 ctrl, constants, plant_indices, plant_state, act_dot), n_steps)
 
 
 @jit
 def _forward_of(pointers, indices, bounds, warnings, efc, act, qpos, qvel, qfrc_damper,
-                qacc, ctrl, constants, plant_indices, plant_state):
+                qacc, ctrl, constants, plant_indices, plant_state, act_dot):
     forward((pointers, indices, bounds, warnings, efc, act, qpos, qvel, qfrc_damper, qacc,
-             ctrl, constants, plant_indices, plant_state))
+             ctrl, constants, plant_indices, plant_state, act_dot))
 
 
 def stepper(physics, plant, data):
