@@ -15,15 +15,18 @@ from dataclasses import dataclass
 from typing import Callable
 
 import mujoco
-import numba
-import numpy as np
 
 from bbw_mj.errors import SimulationDiverged
 from bbw_mj.jit import jit
 from bbw_mj.params.testbed import Testbed
-from bbw_mj.rig.native import (EFC_FORCE, EFC_ID, EFC_N, EFC_TYPE, as_pointer, check_layout,
-                               efc_addresses, warning_addresses)
+from bbw_mj.rig import stepping
+from bbw_mj.rig.native import check_layout, efc_addresses, warning_addresses
 from bbw_mj.rig.plant import HydraulicCylinder
+# The compiled readers live beside the stepping (which the rig's methods call); the
+# names stay importable from here.
+from bbw_mj.rig.stepping import (_FATAL_WARNINGS, _FRICTION_DOF, STATE_NONFINITE,  # noqa: F401
+                                 STATE_OK, STATE_PRESSURE, STATE_SPEED, STATE_STROKE,
+                                 seal_friction_force, state_code)
 
 
 @dataclass(frozen=True)
@@ -68,23 +71,6 @@ class RigIndex:
                    int(model.actuator_actadr[model.actuator("chamber_1").id]))
 
 
-_FRICTION_DOF = int(mujoco.mjtConstraint.mjCNSTR_FRICTION_DOF)
-
-#: MuJoCo warnings after which it has reset or clamped the state: a divergence.
-_FATAL_WARNINGS = tuple(int(w) for w in (mujoco.mjtWarning.mjWARN_BADQACC,
-                                         mujoco.mjtWarning.mjWARN_BADQPOS,
-                                         mujoco.mjtWarning.mjWARN_BADQVEL,
-                                         mujoco.mjtWarning.mjWARN_BADCTRL))
-
-
-#: Codes of :func:`state_code` beyond the fatal warnings (0 … len(_FATAL_WARNINGS) − 1).
-STATE_OK = -1
-STATE_NONFINITE = len(_FATAL_WARNINGS)
-STATE_PRESSURE = STATE_NONFINITE + 1
-STATE_STROKE = STATE_NONFINITE + 2
-STATE_SPEED = STATE_NONFINITE + 3
-
-
 @jit
 def push_pad(xfrc, site_xmat, pad_body, pad_site, force_N):
     """The driver's push ``force_N`` N on the pad, perpendicular to the lever (site x axis)."""
@@ -94,57 +80,12 @@ def push_pad(xfrc, site_xmat, pad_body, pad_site, force_N):
 
 
 @jit
-def seal_friction_force(efc, qfrc_damper, dof):
-    """Seal friction on the piston along +s_k in the last step, N (eq. 3 in the plant):
-    joint damping plus the frictionloss constraint force of ``dof`` (efc rows read
-    through the addresses of :func:`bbw_mj.rig.native.efc_addresses`)."""
-    force = qfrc_damper[dof]
-    n = numba.carray(as_pointer(efc[EFC_N]), (1,), np.int32)[0]
-    if n > 0:
-        heads = numba.carray(as_pointer(efc[EFC_TYPE]), (1,), np.uint64)
-        types = numba.carray(as_pointer(heads[0]), (n,), np.int32)
-        heads = numba.carray(as_pointer(efc[EFC_ID]), (1,), np.uint64)
-        ids = numba.carray(as_pointer(heads[0]), (n,), np.int32)
-        heads = numba.carray(as_pointer(efc[EFC_FORCE]), (1,), np.uint64)
-        forces = numba.carray(as_pointer(heads[0]), (n,), np.float64)
-        for i in range(n):
-            if types[i] == _FRICTION_DOF and ids[i] == dof:
-                force += forces[i]
-    return force
-
-
-@jit
 def gap_between(site_xpos, a, b):
     """Distance between sites a and b, m."""
     dx = site_xpos[a, 0] - site_xpos[b, 0]
     dy = site_xpos[a, 1] - site_xpos[b, 1]
     dz = site_xpos[a, 2] - site_xpos[b, 2]
     return math.sqrt(dx * dx + dy * dy + dz * dz)
-
-
-@jit
-def state_code(warnings, act, qpos, qvel, a, sq, sd, p_max, s_hi):
-    """STATE_OK, or why the state is not physical: the index of a fatal MuJoCo warning
-    whose counter (``warnings``: int32 addresses) is set, STATE_NONFINITE,
-    STATE_PRESSURE (above p_max Pa), STATE_STROKE (beyond the stroke ± 1 mm) or
-    STATE_SPEED (above 100 m/s)."""
-    for i in range(warnings.shape[0]):
-        if numba.carray(as_pointer(warnings[i]), (1,), np.int32)[0]:
-            return i
-    p1, p2 = act[a], act[a + 1]
-    s, v = qpos[sq], qvel[sd]
-    # A sum is finite only if every term is (an overflow to inf is a divergence too).
-    # The other coordinates need no check: MuJoCo resets a non-finite qpos or qvel
-    # and raises one of the warnings.
-    if not math.isfinite(p1 + p2 + s + v):
-        return STATE_NONFINITE
-    if p1 > p_max or p2 > p_max:
-        return STATE_PRESSURE
-    if not (-1e-3 <= s <= s_hi):
-        return STATE_STROKE
-    if abs(v) > 100.0:
-        return STATE_SPEED
-    return STATE_OK
 
 
 def physical_pressure_limit(testbed: Testbed) -> float:
@@ -205,7 +146,6 @@ class Rig:
     def forward(self) -> None:
         """MuJoCo's ``mj_forward`` with the hydraulics: the piston force of the state now
         in its actuator (the plant's values of this evaluation kept), nothing advanced."""
-        from bbw_mj.rig import stepping
         stepping.run_forward(self.physics() if self.plant.native else None, self.plant,
                              self.data)
 
@@ -213,7 +153,6 @@ class Rig:
         """``n_steps`` (≥ 1) physics steps with the hydraulics, MuJoCo's sensors computed in
         the last one only (:func:`bbw_mj.rig.stepping.stepper`)."""
         if self._stepper is None:
-            from bbw_mj.rig import stepping
             self._stepper = stepping.stepper(self.physics() if self.plant.native else None,
                                              self.plant, self.data)
         self._stepper(n_steps)
@@ -237,7 +176,6 @@ class Rig:
                 raise PlantConfigError(
                     "the compiled physics serve the constant bulk modulus with numba "
                     "(BBW_MJ_NATIVE not 0); step this rig with Rig.step_period")
-            from bbw_mj.rig import stepping
             self._physics = stepping.physics_of(self.model, self.data, self.plant,
                                                 self.warning_addresses, self.efc,
                                                 self.p_max, self._s_hi)

@@ -18,19 +18,23 @@ pressures (:mod:`bbw_mj.rig.plant`); after the second half their rates go into
 - :func:`forward` — ``mj_forward`` with the hydraulics' force of the state now;
 - :func:`seal_friction` — the seal friction of the last step, N;
 - :func:`state_check` — STATE_OK or the code of a non-physical state
-  (:func:`bbw_mj.rig.accessor.state_code`).
+  (:func:`state_code`).
+
+The compiled readers they use (:func:`seal_friction_force`, :func:`state_code`,
+also re-exported by :mod:`bbw_mj.rig.accessor`) live here too.
 """
 
 from __future__ import annotations
+
+import math
 
 import mujoco
 import numba
 import numpy as np
 
 from bbw_mj.jit import jit
-from bbw_mj.rig.accessor import seal_friction_force, state_code
-from bbw_mj.rig.native import (as_pointer, call_model_data, disableflags_address,
-                               efc_addresses, function_address, handles)
+from bbw_mj.rig.native import (EFC_FORCE, EFC_ID, EFC_N, EFC_TYPE, as_pointer, call_model_data,
+                               disableflags_address, efc_addresses, function_address, handles)
 from bbw_mj.rig.plant_native import hydraulics_update, write_rates
 
 #: Slots of ``physics[0]`` (uint64): MuJoCo's C functions mj_step1, mj_step2, mj_forward,
@@ -42,6 +46,68 @@ from bbw_mj.rig.plant_native import hydraulics_update, write_rates
 (P_FLAGS, P_FLAGS_NO_SENSORS, P_PISTON_QPOS, P_PISTON_DOF, P_ACT, N_INDICES) = range(6)
 #: Slots of ``physics[2]`` (float64): the physical state's bounds (Rig.check_state).
 P_P_MAX, P_S_HI, N_BOUNDS = range(3)
+
+
+_FRICTION_DOF = int(mujoco.mjtConstraint.mjCNSTR_FRICTION_DOF)
+
+#: MuJoCo warnings after which it has reset or clamped the state: a divergence.
+_FATAL_WARNINGS = tuple(int(w) for w in (mujoco.mjtWarning.mjWARN_BADQACC,
+                                         mujoco.mjtWarning.mjWARN_BADQPOS,
+                                         mujoco.mjtWarning.mjWARN_BADQVEL,
+                                         mujoco.mjtWarning.mjWARN_BADCTRL))
+
+
+#: Codes of :func:`state_code` beyond the fatal warnings (0 … len(_FATAL_WARNINGS) − 1).
+STATE_OK = -1
+STATE_NONFINITE = len(_FATAL_WARNINGS)
+STATE_PRESSURE = STATE_NONFINITE + 1
+STATE_STROKE = STATE_NONFINITE + 2
+STATE_SPEED = STATE_NONFINITE + 3
+
+
+@jit
+def seal_friction_force(efc, qfrc_damper, dof):
+    """Seal friction on the piston along +s_k in the last step, N (eq. 3 in the plant):
+    joint damping plus the frictionloss constraint force of ``dof`` (efc rows read
+    through the addresses of :func:`bbw_mj.rig.native.efc_addresses`)."""
+    force = qfrc_damper[dof]
+    n = numba.carray(as_pointer(efc[EFC_N]), (1,), np.int32)[0]
+    if n > 0:
+        heads = numba.carray(as_pointer(efc[EFC_TYPE]), (1,), np.uint64)
+        types = numba.carray(as_pointer(heads[0]), (n,), np.int32)
+        heads = numba.carray(as_pointer(efc[EFC_ID]), (1,), np.uint64)
+        ids = numba.carray(as_pointer(heads[0]), (n,), np.int32)
+        heads = numba.carray(as_pointer(efc[EFC_FORCE]), (1,), np.uint64)
+        forces = numba.carray(as_pointer(heads[0]), (n,), np.float64)
+        for i in range(n):
+            if types[i] == _FRICTION_DOF and ids[i] == dof:
+                force += forces[i]
+    return force
+
+
+@jit
+def state_code(warnings, act, qpos, qvel, a, sq, sd, p_max, s_hi):
+    """STATE_OK, or why the state is not physical: the index of a fatal MuJoCo warning
+    whose counter (``warnings``: int32 addresses) is set, STATE_NONFINITE,
+    STATE_PRESSURE (above p_max Pa), STATE_STROKE (beyond the stroke ± 1 mm) or
+    STATE_SPEED (above 100 m/s)."""
+    for i in range(warnings.shape[0]):
+        if numba.carray(as_pointer(warnings[i]), (1,), np.int32)[0]:
+            return i
+    p1, p2 = act[a], act[a + 1]
+    s, v = qpos[sq], qvel[sd]
+    # A sum is finite only if every term is (an overflow to inf is a divergence too).
+    # The other coordinates need no check: MuJoCo resets a non-finite qpos or qvel
+    # and raises one of the warnings.
+    if not math.isfinite(p1 + p2 + s + v):
+        return STATE_NONFINITE
+    if p1 > p_max or p2 > p_max:
+        return STATE_PRESSURE
+    if not (-1e-3 <= s <= s_hi):
+        return STATE_STROKE
+    if abs(v) > 100.0:
+        return STATE_SPEED
+    return STATE_OK
 
 
 def physics_of(model, data, plant, warnings=None, efc=None, p_max: float = np.inf,
@@ -136,7 +202,7 @@ def seal_friction(physics):
 
 @jit
 def state_check(physics):
-    """STATE_OK, or the :func:`bbw_mj.rig.accessor.state_code` of the rig's state now."""
+    """STATE_OK, or the :func:`state_code` of the rig's state now."""
     indices, bounds = physics[1], physics[2]
     return state_code(physics[3], physics[5], physics[6], physics[7], indices[P_ACT],
                       indices[P_PISTON_QPOS], indices[P_PISTON_DOF], bounds[P_P_MAX],
