@@ -148,32 +148,24 @@ def _write_int32(address, value):
 
 
 @jit
-def _hydraulics(physics, advance):
-    return hydraulics_update(physics[11], physics[12], physics[13], physics[5], physics[6],
-                             physics[7], physics[9], physics[10], advance)
-
-
-@jit
-def _rates(physics, rates):
-    write_rates(physics[12], physics[14], rates)
-
-
-@jit
 def step_period(physics, n_steps):
     """``n_steps`` (≥ 1) physics steps of the rig; MuJoCo's sensors in the last one only.
-    Each: ``mj_step1``, the hydraulic step, ``mj_step2``."""
+    Each: ``mj_step1``, the hydraulic step, ``mj_step2``, the rates into act_dot."""
     pointers, indices = physics[0], physics[1]
     step1, step2 = pointers[P_MJ_STEP1], pointers[P_MJ_STEP2]
     model, data = pointers[P_MODEL], pointers[P_DATA]
+    # The arrays once (a handle passed on whole to each call costs ~0.5 µs per step).
+    act, qpos, qvel, qacc, ctrl = physics[5], physics[6], physics[7], physics[9], physics[10]
+    constants, plant, state, act_dot = physics[11], physics[12], physics[13], physics[14]
     if n_steps > 1:
         _write_int32(pointers[P_DISABLEFLAGS], indices[P_FLAGS_NO_SENSORS])
     for i in range(n_steps):
         if n_steps > 1 and i == n_steps - 1:
             _write_int32(pointers[P_DISABLEFLAGS], indices[P_FLAGS])
         call_model_data(step1, model, data)
-        rates = _hydraulics(physics, True)
+        rates = hydraulics_update(constants, plant, state, act, qpos, qvel, qacc, ctrl, True)
         call_model_data(step2, model, data)
-        _rates(physics, rates)
+        write_rates(plant, act_dot, rates)
 
 
 @jit
@@ -188,10 +180,11 @@ def steps_with_sensors(physics, n_steps):
 def forward(physics):
     """``mj_forward`` with the hydraulics: the force of the state now (the plant's values
     of this evaluation kept in its state), nothing advanced."""
-    rates = _hydraulics(physics, False)
     pointers = physics[0]
+    rates = hydraulics_update(physics[11], physics[12], physics[13], physics[5], physics[6],
+                              physics[7], physics[9], physics[10], False)
     call_model_data(pointers[P_MJ_FORWARD], pointers[P_MODEL], pointers[P_DATA])
-    _rates(physics, rates)
+    write_rates(physics[12], physics[14], rates)
 
 
 @jit
