@@ -148,19 +148,18 @@ def _write_int32(address, value):
 
 
 @jit
-def step_period(physics, n_steps):
-    """``n_steps`` (≥ 1) physics steps of the rig; MuJoCo's sensors in the last one only.
-    Each: ``mj_step1``, the hydraulic step, ``mj_step2``, the rates into act_dot."""
+def _steps(physics, n_steps, sensors_last_only):
     pointers, indices = physics[0], physics[1]
     step1, step2 = pointers[P_MJ_STEP1], pointers[P_MJ_STEP2]
     model, data = pointers[P_MODEL], pointers[P_DATA]
-    # The arrays once (a handle passed on whole to each call costs ~0.5 µs per step).
+    # The arrays once (a handle passed on whole to each call costs ~0.15 µs).
     act, qpos, qvel, qacc, ctrl = physics[5], physics[6], physics[7], physics[9], physics[10]
     constants, plant, state, act_dot = physics[11], physics[12], physics[13], physics[14]
-    if n_steps > 1:
+    skip = sensors_last_only and n_steps > 1
+    if skip:
         _write_int32(pointers[P_DISABLEFLAGS], indices[P_FLAGS_NO_SENSORS])
     for i in range(n_steps):
-        if n_steps > 1 and i == n_steps - 1:
+        if skip and i == n_steps - 1:
             _write_int32(pointers[P_DISABLEFLAGS], indices[P_FLAGS])
         call_model_data(step1, model, data)
         rates = hydraulics_update(constants, plant, state, act, qpos, qvel, qacc, ctrl, True)
@@ -169,11 +168,17 @@ def step_period(physics, n_steps):
 
 
 @jit
+def step_period(physics, n_steps):
+    """``n_steps`` (≥ 1) physics steps of the rig; MuJoCo's sensors in the last one only.
+    Each: ``mj_step1``, the hydraulic step, ``mj_step2``, the rates into act_dot."""
+    _steps(physics, n_steps, True)
+
+
+@jit
 def steps_with_sensors(physics, n_steps):
     """``n_steps`` physics steps with MuJoCo's sensors computed in each (as ``mj_step``
     does; for measurements of the step's cost)."""
-    for _ in range(n_steps):
-        step_period(physics, 1)
+    _steps(physics, n_steps, False)
 
 
 @jit
