@@ -93,9 +93,13 @@ CHUNK_DONE, RUN_DONE, DIVERGED, BAD_COMMAND, BAD_FORCE = range(5)
 RESET_TYPE = types.FunctionType(RESET_SIGNATURE)
 UPDATE_TYPE = types.FunctionType(UPDATE_SIGNATURE)
 
-#: Columns of the plant state the compiled hydraulic callbacks write
-#: (bbw_mj.rig.plant_native.STATE_FIELDS: force, q1, q2, q_leak, opening, cavitation).
-PLANT_Q1, PLANT_Q2, PLANT_OPENING, N_PLANT_STATE = 1, 2, 4, 6
+#: Outcome of :func:`sample_out` without a physics handle (a plant whose hydraulics run
+#: in Python): the sample is recorded and the pad pushed; the caller steps the rig.
+STEPS_DUE = 5
+
+#: Columns of the plant's state (bbw_mj.rig.plant_layout.STATE_FIELDS: force, q1, q2,
+#: q_leak, opening, cavitation), written by its compiled and its Python step alike.
+PLANT_Q1, PLANT_Q2, PLANT_OPENING = 1, 2, 4
 
 
 @jit
@@ -154,7 +158,7 @@ def sample_in(k, loop, sample, rig, sensors, reference):
 
 @jit
 def sample_out(k, loop, sample, valve, U, rig, plant_state, scenario, physics, metrics,
-               rows, i, ctrl_out, terms):
+               rows, i, ctrl_out, terms, friction):
     """The rest of sample k after the controller's command (``valve`` saturated, ``U``):
     returns (outcome, code), outcome CHUNK_DONE, RUN_DONE (k is the last sample),
     BAD_COMMAND (``valve`` not finite: only ``rows[i].valve_command`` is written) or
@@ -182,7 +186,10 @@ def sample_out(k, loop, sample, valve, U, rig, plant_state, scenario, physics, m
     q.valve_opening = plant_state[PLANT_OPENING] if k else 0.0
     q.flow_1 = plant_state[PLANT_Q1]
     q.flow_2 = plant_state[PLANT_Q2]
-    q.seal_friction = seal_friction(physics)
+    if physics is None:                   # (numba prunes the branch of the other type)
+        q.seal_friction = friction
+    else:
+        q.seal_friction = seal_friction(physics)
     q.loop_gap = gap_between(site_xpos, c.eye_site, c.end_site)
     write_row(row, q, c)
     if c.record_terms:
@@ -201,6 +208,8 @@ def sample_out(k, loop, sample, valve, U, rig, plant_state, scenario, physics, m
     # fast-apply), perpendicular to the lever, held over the period; then its steps.
     push_pad(xfrc, site_xmat, c.pad_body, c.pad_site,
              scenario_force(scenario, q.time + c.half_period))
+    if physics is None:
+        return STEPS_DUE, 0
     step_period(physics, c.substeps)
     code = state_check(physics)
     if code != STATE_OK:
@@ -229,7 +238,7 @@ def run_samples(k0, k1, loop, sample, rig, sensors, reference, plant_state, scen
                           q.pad_force_measured, q.piston_position_ref, q.piston_velocity_ref,
                           q.piston_acceleration_ref, q.piston_jerk_ref)
         outcome, code = sample_out(k, loop, sample, valve, U, rig, plant_state, scenario,
-                                   physics, metrics, rows, k - k0, ctrl_out, terms)
+                                   physics, metrics, rows, k - k0, ctrl_out, terms, 0.0)
         if outcome != CHUNK_DONE:
             return outcome, k, code
     return CHUNK_DONE, k1, 0
@@ -238,8 +247,8 @@ def run_samples(k0, k1, loop, sample, rig, sensors, reference, plant_state, scen
 class LoopRun:
     """The state of one run of the loop: the records, the rig's arrays and the blocks'.
 
-    Built once per run inside the hydraulics' installation (the physics handle is the
-    rig's for the installed callbacks); the Python blocks own their params and state
+    Built once per run after the reset to rest (the physics handle is the rig's, None
+    where the plant's hydraulics run in Python); the Python blocks own their params and state
     arrays, the run holds them as the halves take them.
     """
 
@@ -262,11 +271,11 @@ class LoopRun:
         self.sample = np.zeros(1, SAMPLE)
         self.n_samples = n_samples
         self.plant = plant
-        #: The hydraulics' state (the compiled callbacks'), or None (Python callbacks:
-        #: their flows are copied into :attr:`plant_state` before each sample_out).
-        self.native_plant = getattr(plant, "_native_state", None)
-        self.plant_state = (self.native_plant if self.native_plant is not None
-                            else np.zeros(N_PLANT_STATE))
+        self.rig_object = rig
+        #: Whether the compiled hydraulic step serves the plant (else the Python one:
+        #: the rig is then stepped from Python after each sample_out).
+        self.native_plant = plant.native
+        self.plant_state = plant.state
         self.rig = (data.qpos, data.qvel, data.act, data.sensordata, data.ctrl,
                     data.xfrc_applied, data.site_xmat, data.site_xpos)
         self.sensors = (sensors.params, sensors.state, sensors.rng_pointers)
@@ -274,7 +283,7 @@ class LoopRun:
                           refgen.svf.params_array, refgen.svf.state_array,
                           refgen.kin.params_array)
         self.scenario = scenario.params
-        self.physics = rig.physics()
+        self.physics = rig.physics() if plant.native else None
         self.metrics = (metrics_sink.params, metrics_sink.feel, metrics_sink.state)
 
 
@@ -296,7 +305,7 @@ class CompiledChunks:
         :class:`CompiledController` with params (whose class does not override ``reset``
         or ``update`` below the class that names its compiled functions: a subclass
         that does means its Python methods) on the compiled hydraulics."""
-        return (isinstance(controller, CompiledController) and run.native_plant is not None
+        return (isinstance(controller, CompiledController) and run.native_plant
                 and getattr(controller, "params", None) is not None
                 and not _overrides_in_python(type(controller)))
 
@@ -341,7 +350,8 @@ class PythonChunks:
         loop, sample, rig, plant_state = r.loop, r.sample, r.rig, r.plant_state
         args_in = (loop, sample, rig, r.sensors, r.reference)
         args_out = (rig, plant_state, r.scenario, r.physics, r.metrics, rows)
-        plant = None if r.native_plant is not None else r.plant
+        python_steps = not r.native_plant
+        rig_object, n_sub = r.rig_object, int(loop[0]["substeps"])
         no_terms, dicts = self._no_terms, self.term_dicts
         dicts.clear()
         for k in range(k0, k1):
@@ -357,12 +367,14 @@ class PythonChunks:
                 ctl.reset(meas, ref)
             cmd = ctl.update(meas, ref)
             dicts.append(cmd.terms)
-            if plant is not None:         # the Python hydraulics' flows of the last step
-                plant_state[PLANT_Q1], plant_state[PLANT_Q2] = plant.q1, plant.q2
-                plant_state[PLANT_OPENING] = plant.valve_opening
             outcome, code = sample_out(k, loop, sample, float(cmd.valve),
                                        float(cmd.valve_unsaturated), *args_out, k - k0,
-                                       *no_terms)
+                                       *no_terms,
+                                       rig_object.seal_friction() if python_steps else 0.0)
+            if outcome == STEPS_DUE:       # the Python hydraulics: the same split step
+                rig_object.step_period(n_sub)
+                code = rig_object.state_code()
+                outcome = CHUNK_DONE if code == STATE_OK else DIVERGED
             if outcome != CHUNK_DONE:
                 return outcome, k, code
         return CHUNK_DONE, k1, 0

@@ -44,7 +44,6 @@ from bbw_mj.params.testbed import Testbed
 from bbw_mj.physics.kinematics import LeverKinematics
 from bbw_mj.rig.accessor import Rig
 from bbw_mj.rig.mj_warnings import collected_warnings, warning_counts
-from bbw_mj.rig.plant import HydraulicCylinder, hydraulics_installed
 from bbw_mj.rig.sensors import Sensors
 from bbw_mj.rig.spec import build_spec
 
@@ -159,7 +158,7 @@ def simulate(testbed: Testbed, profile, scenario: Scenario, controller, *,
                              "controller built for another period")
     data = mujoco.MjData(model)
     rig = Rig(model, data, testbed)
-    plant = HydraulicCylinder(model, testbed)
+    plant = rig.plant
     ctrl_model = controller_testbed or getattr(controller, "model", None) or testbed
     kin_ctrl = LeverKinematics.from_testbed(ctrl_model)
     refgen = ReferenceGenerator(profile, kin_ctrl, control_period, **(reference_filter or {}))
@@ -186,7 +185,7 @@ def simulate(testbed: Testbed, profile, scenario: Scenario, controller, *,
     mj_messages: list[str] = []          # MuJoCo's warnings, never MUJOCO_LOG.TXT
     chunks = None
     try:
-        with hydraulics_installed(plant, data=data), collected_warnings(mj_messages):
+        with collected_warnings(mj_messages):
             rig.reset_to_rest(None if init is None else lambda: init(model, data, plant))
             refgen.reset(0.0)
             run = LoopRun(data=data, rig=rig, plant=plant, refgen=refgen, sensors=sens,

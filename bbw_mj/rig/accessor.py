@@ -10,20 +10,23 @@ the fixed MjData arrays at construction.
 
 from __future__ import annotations
 
-import ctypes
 import math
 from dataclasses import dataclass
 from typing import Callable
 
 import mujoco
-import numba
-import numpy as np
 
 from bbw_mj.errors import SimulationDiverged
 from bbw_mj.jit import jit
 from bbw_mj.params.testbed import Testbed
-from bbw_mj.rig.native import (EFC_FORCE, EFC_ID, EFC_N, EFC_TYPE, as_pointer, efc_offsets,
-                               warning_number_address)
+from bbw_mj.rig import stepping
+from bbw_mj.rig.native import check_layout, efc_addresses, warning_addresses
+from bbw_mj.rig.plant import HydraulicCylinder
+# The compiled readers live beside the stepping (which the rig's methods call); the
+# names stay importable from here.
+from bbw_mj.rig.stepping import (_FATAL_WARNINGS, _FRICTION_DOF, STATE_NONFINITE,  # noqa: F401
+                                 STATE_OK, STATE_PRESSURE, STATE_SPEED, STATE_STROKE,
+                                 seal_friction_force, state_code)
 
 
 @dataclass(frozen=True)
@@ -45,7 +48,7 @@ class RigIndex:
     sensor_piston_position: int
     sensor_piston_velocity: int
     sensor_pad_force: int
-    cylinder_act: int      #: first activation of actuator ``cylinder`` (p1; p2 follows)
+    cylinder_act: int      #: the first chamber activation (p1 of ``chamber_1``; p2 follows)
 
     @classmethod
     def of(cls, model: mujoco.MjModel) -> "RigIndex":
@@ -65,24 +68,7 @@ class RigIndex:
                    model.key("rest").id,
                    sens("pedal_angle"), sens("piston_position"),
                    sens("piston_velocity"), sens("pad_force"),
-                   int(model.actuator_actadr[model.actuator("cylinder").id]))
-
-
-_FRICTION_DOF = int(mujoco.mjtConstraint.mjCNSTR_FRICTION_DOF)
-
-#: MuJoCo warnings after which it has reset or clamped the state: a divergence.
-_FATAL_WARNINGS = tuple(int(w) for w in (mujoco.mjtWarning.mjWARN_BADQACC,
-                                         mujoco.mjtWarning.mjWARN_BADQPOS,
-                                         mujoco.mjtWarning.mjWARN_BADQVEL,
-                                         mujoco.mjtWarning.mjWARN_BADCTRL))
-
-
-#: Codes of :func:`state_code` beyond the fatal warnings (0 … len(_FATAL_WARNINGS) − 1).
-STATE_OK = -1
-STATE_NONFINITE = len(_FATAL_WARNINGS)
-STATE_PRESSURE = STATE_NONFINITE + 1
-STATE_STROKE = STATE_NONFINITE + 2
-STATE_SPEED = STATE_NONFINITE + 3
+                   int(model.actuator_actadr[model.actuator("chamber_1").id]))
 
 
 @jit
@@ -94,58 +80,12 @@ def push_pad(xfrc, site_xmat, pad_body, pad_site, force_N):
 
 
 @jit
-def seal_friction_force(data_address, efc, qfrc_damper, dof):
-    """Seal friction on the piston along +s_k in the last step, N (eq. 3 in the plant):
-    joint damping plus the frictionloss constraint force of ``dof`` (efc rows read
-    through the offsets of :func:`bbw_mj.rig.native.efc_offsets`)."""
-    force = qfrc_damper[dof]
-    base = np.uint64(data_address)
-    n = numba.carray(as_pointer(base + np.uint64(efc[EFC_N])), (1,), np.int32)[0]
-    if n > 0:
-        heads = numba.carray(as_pointer(base + np.uint64(efc[EFC_TYPE])), (1,), np.uint64)
-        types = numba.carray(as_pointer(heads[0]), (n,), np.int32)
-        heads = numba.carray(as_pointer(base + np.uint64(efc[EFC_ID])), (1,), np.uint64)
-        ids = numba.carray(as_pointer(heads[0]), (n,), np.int32)
-        heads = numba.carray(as_pointer(base + np.uint64(efc[EFC_FORCE])), (1,), np.uint64)
-        forces = numba.carray(as_pointer(heads[0]), (n,), np.float64)
-        for i in range(n):
-            if types[i] == _FRICTION_DOF and ids[i] == dof:
-                force += forces[i]
-    return force
-
-
-@jit
 def gap_between(site_xpos, a, b):
     """Distance between sites a and b, m."""
     dx = site_xpos[a, 0] - site_xpos[b, 0]
     dy = site_xpos[a, 1] - site_xpos[b, 1]
     dz = site_xpos[a, 2] - site_xpos[b, 2]
     return math.sqrt(dx * dx + dy * dy + dz * dz)
-
-
-@jit
-def state_code(warnings, act, qpos, qvel, a, sq, sd, p_max, s_hi):
-    """STATE_OK, or why the state is not physical: the index of a fatal MuJoCo warning
-    whose counter (``warnings``: int32 addresses) is set, STATE_NONFINITE,
-    STATE_PRESSURE (above p_max Pa), STATE_STROKE (beyond the stroke ± 1 mm) or
-    STATE_SPEED (above 100 m/s)."""
-    for i in range(warnings.shape[0]):
-        if numba.carray(as_pointer(warnings[i]), (1,), np.int32)[0]:
-            return i
-    p1, p2 = act[a], act[a + 1]
-    s, v = qpos[sq], qvel[sd]
-    # A sum is finite only if every term is (an overflow to inf is a divergence too).
-    # The other coordinates need no check: MuJoCo resets a non-finite qpos or qvel
-    # and raises one of the warnings.
-    if not math.isfinite(p1 + p2 + s + v):
-        return STATE_NONFINITE
-    if p1 > p_max or p2 > p_max:
-        return STATE_PRESSURE
-    if not (-1e-3 <= s <= s_hi):
-        return STATE_STROKE
-    if abs(v) > 100.0:
-        return STATE_SPEED
-    return STATE_OK
 
 
 def physical_pressure_limit(testbed: Testbed) -> float:
@@ -157,12 +97,19 @@ class Rig:
     """Named quantities of a testbed compiled into ``model`` and stepped in ``data``.
 
     ``testbed`` is the one the model was built from (``bbw_mj.rig.spec.build_spec``);
-    it sets the bounds of :meth:`check_state`.
+    it sets the bounds of :meth:`check_state` and the hydraulic plant :attr:`plant`
+    (``plant``, if given, must be a :class:`HydraulicCylinder` of ``model``).
+    Step the rig through :meth:`step_period` / :meth:`forward` /
+    :meth:`reset_to_rest` (or :mod:`bbw_mj.rig.stepping` on :meth:`physics`):
+    they run the hydraulics between MuJoCo's stages.
     """
 
-    def __init__(self, model: mujoco.MjModel, data: mujoco.MjData, testbed: Testbed):
+    def __init__(self, model: mujoco.MjModel, data: mujoco.MjData, testbed: Testbed,
+                 plant: HydraulicCylinder | None = None):
         self.model, self.data, self.testbed = model, data, testbed
+        self.plant = plant if plant is not None else HydraulicCylinder(model, testbed)
         self.index = idx = RigIndex.of(model)
+        check_layout(model, data)
         # Views of MjData arrays that never move (the efc_* arrays do: not bound).
         self._qpos, self._qvel, self._act = data.qpos, data.qvel, data.act
         self._xfrc, self._site_xmat, self._site_xpos = (data.xfrc_applied, data.site_xmat,
@@ -170,9 +117,11 @@ class Rig:
         self._qfrc_damper = data.qfrc_damper
         #: Addresses of the counters of the warnings MuJoCo raises when it resets the
         #: state (uint64, for :func:`state_code`).
-        self.warning_addresses = np.array([data._address + o for o in _warning_offsets(data)],
-                                          dtype=np.uint64)
-        self._efc = None
+        self.warning_addresses = warning_addresses(model, data, _FATAL_WARNINGS)
+        #: Where mjData keeps its constraint rows (:func:`bbw_mj.rig.native.efc_addresses`).
+        self.efc = efc_addresses(model, data)
+        self._physics = None
+        self._stepper = None
         self._pad_body, self._pad_site = idx.pad_body, idx.pad_site
         self._eye, self._end = idx.rod_eye_site, idx.rod_end_site
         self._sq, self._sd, self._a = idx.piston_qpos, idx.piston_dof, idx.cylinder_act
@@ -183,57 +132,54 @@ class Rig:
         self._s_hi = testbed.cylinder.stroke + 1e-3
 
     def reset_to_rest(self, init: Callable[[], object] | None = None) -> None:
-        """Reset to the rest keyframe and recompute derived quantities.
+        """Reset to the rest keyframe, the plant's last-step values to zero, and
+        recompute derived quantities (:meth:`forward`).
 
         ``init()``, if given, may change the state between the two.
         """
         mujoco.mj_resetDataKeyframe(self.model, self.data, self.index.rest_key)
+        self.plant.state[:] = 0.0
         if init is not None:
             init()
-        mujoco.mj_forward(self.model, self.data)
+        self.forward()
+
+    def forward(self) -> None:
+        """MuJoCo's ``mj_forward`` with the hydraulics: the piston force of the state now
+        in its actuator (the plant's values of this evaluation kept), nothing advanced."""
+        stepping.run_forward(self.physics() if self.plant.native else None, self.plant,
+                             self.data)
+
+    def step_period(self, n_steps: int) -> None:
+        """``n_steps`` (≥ 1) physics steps with the hydraulics, MuJoCo's sensors computed in
+        the last one only (:func:`bbw_mj.rig.stepping.stepper`)."""
+        if self._stepper is None:
+            self._stepper = stepping.stepper(self.physics() if self.plant.native else None,
+                                             self.plant, self.data)
+        self._stepper(n_steps)
 
     def apply_pad_force(self, force_N: float) -> None:
         """Push the pad with ``force_N`` perpendicular to the lever (site x axis)."""
         push_pad(self._xfrc, self._site_xmat, self._pad_body, self._pad_site, force_N)
 
-    @property
-    def efc(self) -> np.ndarray:
-        """Where mjData keeps its constraint rows (:func:`bbw_mj.rig.native.efc_offsets`)."""
-        if self._efc is None:
-            efc, data = _efc_offsets(self.data), self.data
-            held = [ctypes.c_uint64.from_address(data._address + int(efc[i])).value
-                    for i in (EFC_TYPE, EFC_ID, EFC_FORCE)]
-            if held != [data.efc_type.ctypes.data, data.efc_id.ctypes.data,
-                        data.efc_force.ctypes.data]:
-                raise OSError("the efc fields located on another mjData do not hold this one's")
-            self._efc = efc
-        return self._efc
-
     def seal_friction(self) -> float:
         """Seal friction on the piston along +s_k in the last step, N (eq. 3 in the plant):
         joint damping (viscous a_f·ṡ) plus the frictionloss constraint force (Coulomb, sticking)."""
-        return seal_friction_force(self.data._address, self.efc, self._qfrc_damper, self._sd)
+        return seal_friction_force(self.efc, self._qfrc_damper, self._sd)
 
     def physics(self) -> tuple:
-        """The handle of :mod:`bbw_mj.rig.stepping` for this model and data (build it after
-        the hydraulics are installed; the loop passes it through unopened)."""
-        from bbw_mj.rig import stepping
-        from bbw_mj.rig.native import disableflags_address, function_address
-        model, data = self.model, self.data
-        pointers = np.zeros(stepping.N_POINTERS, dtype=np.uint64)
-        pointers[stepping.P_MJ_STEP] = function_address("mj_step")
-        pointers[stepping.P_MODEL], pointers[stepping.P_DATA] = model._address, data._address
-        pointers[stepping.P_DISABLEFLAGS] = disableflags_address(model)
-        indices = np.zeros(stepping.N_INDICES, dtype=np.int64)
-        flags = int(model.opt.disableflags)
-        indices[stepping.P_FLAGS] = flags
-        indices[stepping.P_FLAGS_NO_SENSORS] = flags | int(mujoco.mjtDisableBit.mjDSBL_SENSOR)
-        indices[stepping.P_PISTON_QPOS], indices[stepping.P_PISTON_DOF] = self._sq, self._sd
-        indices[stepping.P_ACT] = self._a
-        bounds = np.zeros(stepping.N_BOUNDS)
-        bounds[stepping.P_P_MAX], bounds[stepping.P_S_HI] = self.p_max, self._s_hi
-        return (pointers, indices, bounds, self.warning_addresses, self.efc, self._act,
-                self._qpos, self._qvel, self._qfrc_damper)
+        """The handle of :mod:`bbw_mj.rig.stepping` for this model, data and plant (built
+        once; the loop passes it through unopened).  Only for a plant the compiled
+        hydraulic step serves (``plant.native``)."""
+        if self._physics is None:
+            if not self.plant.native:
+                from bbw_mj.rig.plant import PlantConfigError
+                raise PlantConfigError(
+                    "the compiled physics serve the constant bulk modulus with numba "
+                    "(BBW_MJ_NATIVE not 0); step this rig with Rig.step_period")
+            self._physics = stepping.physics_of(self.model, self.data, self.plant,
+                                                self.warning_addresses, self.efc,
+                                                self.p_max, self._s_hi)
+        return self._physics
 
     def loop_gap(self) -> float:
         """Distance between rod eye and rod end, m (the loop-closure residual)."""
@@ -245,6 +191,11 @@ class Rig:
         return {"s_k": float(self._qpos[self._sq]), "v_k": float(self._qvel[self._sd]),
                 "p1": float(self._act[a]), "p2": float(self._act[a + 1]),
                 "pedal_angle": float(self._qpos[self._pq])}
+
+    def state_code(self) -> int:
+        """STATE_OK, or the :func:`state_code` of a non-physical state now."""
+        return state_code(self.warning_addresses, self._act, self._qpos, self._qvel, self._a,
+                          self._sq, self._sd, self.p_max, self._s_hi)
 
     def check_state(self, t: float) -> None:
         """Raise :class:`SimulationDiverged` at time ``t`` s on a non-finite or
@@ -267,20 +218,3 @@ class Rig:
         else:
             what = "piston speed above 100 m/s"
         return SimulationDiverged(t, what, self.state())
-
-
-_OFFSETS: dict[str, tuple] = {}
-
-
-def _warning_offsets(data) -> tuple:
-    """Offsets of the fatal warnings' counters in mjData (the same for every mjData)."""
-    if "warnings" not in _OFFSETS:
-        _OFFSETS["warnings"] = tuple(warning_number_address(data, w) - data._address
-                                     for w in _FATAL_WARNINGS)
-    return _OFFSETS["warnings"]
-
-
-def _efc_offsets(data) -> np.ndarray:
-    if "efc" not in _OFFSETS:
-        _OFFSETS["efc"] = efc_offsets(data)
-    return _OFFSETS["efc"]
