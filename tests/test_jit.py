@@ -32,12 +32,7 @@ DECORATOR_HOMES = ("bbw_mj.jit", "bbw_mj.controllers.base", "numba")
 CACHING = {"jit", "njit", "cfunc", "generated_jit", "vectorize", "guvectorize", "stencil",
            "jitclass"}
 #: Package modules that still apply numba's caching decorators directly, with why.
-DIRECT_NUMBA = {
-    # Its callbacks freeze MuJoCo's struct offsets: cached by numba's rule (the file's
-    # hash) they would survive a MuJoCo upgrade; @bbw_mj.jit.cfunc(_SIG) puts them under
-    # the stamp (MuJoCo's version included).
-    "bbw_mj.rig.plant_native": "numba.cfunc(_SIG, cache=True): to become bbw_mj.jit.cfunc(_SIG)",
-}
+DIRECT_NUMBA: dict[str, str] = {}
 
 
 def _package_modules() -> dict[str, Path]:
