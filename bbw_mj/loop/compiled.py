@@ -47,6 +47,7 @@ from bbw_mj.loop.channels import write_row
 from bbw_mj.loop.metrics import metrics_feel_sample, metrics_sample
 from bbw_mj.params.scenarios import scenario_force
 from bbw_mj.rig.accessor import STATE_OK, gap_between, push_pad
+from bbw_mj.rig.plant_layout import S_OPENING, S_Q1, S_Q2
 from bbw_mj.rig.stepping import seal_friction, state_check, step_period
 from bbw_mj.rig.sensors import sensor_sample
 from bbw_mj.signals import Measurement, Reference
@@ -97,9 +98,9 @@ UPDATE_TYPE = types.FunctionType(UPDATE_SIGNATURE)
 #: in Python): the sample is recorded and the pad pushed; the caller steps the rig.
 STEPS_DUE = 5
 
-#: Columns of the plant's state (bbw_mj.rig.plant_layout.STATE_FIELDS: force, q1, q2,
-#: q_leak, opening, cavitation), written by its compiled and its Python step alike.
-PLANT_Q1, PLANT_Q2, PLANT_OPENING = 1, 2, 4
+#: Columns of the plant's state (bbw_mj.rig.plant_layout.STATE_FIELDS), written by its
+#: compiled and its Python step alike.
+PLANT_Q1, PLANT_Q2, PLANT_OPENING = S_Q1, S_Q2, S_OPENING
 
 
 @jit
